@@ -1,0 +1,124 @@
+"""The four-channel bilateral controller (acceleration-reference form, DESIGN.md "Control").
+
+For an arm "self" coupled to a partner "other" (teleop: leader and follower coupled to each
+other; autonomous: the follower coupled to the commanded leader state, e.g. Bi-ACT's
+prediction):
+
+    τ_ref = J_n · ½[Kp(θ_o − θ_s) + Kd(ω_o − ω_s)] − ½ Kf (τ̂_s + τ̂_o) + τ̂_dis,s
+    I_ref = clip(τ_ref / K_tn, ±I_max)      (I_max: the controller's own limit, nominal.current_limit)
+
+The position channel drives θ_l − θ_f → 0 and the force channel τ̂_l + τ̂_f → 0 (τ̂ are the
+RFOB's reaction torques). :func:`four_channel_torque_reference` is the one implementation of
+the law; :class:`BilateralController` compiles it (it is linear) into one matrix and applies it
+to every driven arm in one update.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, ControllerConfig, NominalModelConfig
+from biact_drake.observers import linear_map
+
+# One arm's row of ArmObserver's ``estimates``: [θ, ω̂, τ̂_res, τ̂_dis].
+ESTIMATE_SIZE = ARM_STATE_SIZE + NUM_JOINTS
+
+
+def split_arm_state(state: np.ndarray):
+    """(θ, ω, τ) of a 15-vector (or of the last axis of a stack of them)."""
+    return state[..., :NUM_JOINTS], state[..., NUM_JOINTS : 2 * NUM_JOINTS], state[..., 2 * NUM_JOINTS : ARM_STATE_SIZE]
+
+
+def four_channel_torque_reference(self_state, other_state, disturbance, gains: ControllerConfig, inertia):
+    """τ_ref of the arm with state ``self_state`` coupled to ``other_state`` (both [θ, ω, τ]).
+
+    Works on single 15-vectors or on stacks of them (one row per driven arm).
+    """
+    theta_s, omega_s, tau_s = split_arm_state(self_state)
+    theta_o, omega_o, tau_o = split_arm_state(other_state)
+    acceleration = 0.5 * (gains.position_gain * (theta_o - theta_s) + gains.velocity_gain * (omega_o - omega_s))
+    return inertia * acceleration - 0.5 * gains.force_gain * (tau_s + tau_o) + disturbance
+
+
+class BilateralController(LeafSystem):
+    """Four-channel bilateral control at the control rate.
+
+    Teleop (``autonomous=False``): ``estimates`` holds the leader's and the follower's rows of
+    ArmObserver's output; both arms are driven, each coupled to the other's estimate.
+    Autonomous: ``estimates`` holds the follower's row only, and ``leader_command`` the leader
+    state [θ, ω, τ] it must be coupled to (the policy's prediction); only the follower is driven.
+
+    ``current`` holds I_ref (A) latched at the last update, for the driven arms in the order of
+    their rows ([leader, follower] in teleop).
+
+    .. pydrake_system::
+
+        name: BilateralController
+        input_ports:
+        - estimates
+        - leader_command (autonomous only)
+        output_ports:
+        - current
+    """
+
+    def __init__(
+        self,
+        gains: ControllerConfig,
+        nominal: NominalModelConfig,
+        *,
+        period: float,
+        autonomous: bool = False,
+        initial_torque_reference: np.ndarray | None = None,
+    ):
+        super().__init__()
+        gains.validate()
+        nominal.validate()
+        self.autonomous = autonomous
+        num_driven = 1 if autonomous else 2
+        n = NUM_JOINTS * num_driven
+        self._kt = nominal.torque_constant
+        self._current_limit = nominal.current_limit
+
+        self.estimates_input = self.DeclareVectorInputPort("estimates", ESTIMATE_SIZE * num_driven)
+        self.leader_command_input = (
+            self.DeclareVectorInputPort("leader_command", ARM_STATE_SIZE) if autonomous else None
+        )
+        # The law is linear in [estimates, leader_command]: compile it once into a matrix.
+        gain_arrays = ControllerConfig(
+            position_gain=np.asarray(gains.position_gain, float),
+            velocity_gain=np.asarray(gains.velocity_gain, float),
+            force_gain=np.asarray(gains.force_gain, float),
+        )
+        inertia = np.asarray(nominal.inertia, float)
+
+        def law(z):
+            rows = z[: ESTIMATE_SIZE * num_driven].reshape(-1, ESTIMATE_SIZE)
+            other = z[ESTIMATE_SIZE:][np.newaxis] if autonomous else rows[::-1]  # leader ↔ follower
+            disturbance = rows[:, ARM_STATE_SIZE:]
+            return four_channel_torque_reference(rows, other, disturbance, gain_arrays, inertia).ravel()
+
+        input_size = ESTIMATE_SIZE + ARM_STATE_SIZE if autonomous else 2 * ESTIMATE_SIZE
+        self._law_matrix = linear_map(law, input_size)
+
+        torque0 = np.zeros(n) if initial_torque_reference is None else np.asarray(initial_torque_reference, float)
+        self._current = self.DeclareDiscreteState(self.current_command(torque0))
+        self._count = self.DeclareDiscreteState(1)
+        self.current_output = self.DeclareStateOutputPort("current", self._current)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+
+    def current_command(self, torque_reference: np.ndarray) -> np.ndarray:
+        """I_ref = clip(τ_ref / K_tn, ±I_max)."""
+        return np.clip(torque_reference / self._kt, -self._current_limit, self._current_limit)
+
+    def update_count(self, context) -> int:
+        return int(context.get_discrete_state(self._count).GetAtIndex(0))
+
+    def _update(self, context, discrete_state):
+        z = self.estimates_input.Eval(context)
+        if self.autonomous:
+            z = np.concatenate([z, self.leader_command_input.Eval(context)])
+        torque = self._law_matrix @ z
+        current = np.minimum(np.maximum(torque / self._kt, -self._current_limit), self._current_limit)
+        discrete_state.get_mutable_value(self._current)[:] = current
+        discrete_state.get_mutable_value(self._count)[0] += 1

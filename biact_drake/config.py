@@ -1,0 +1,229 @@
+"""Typed configuration of the simulated lab.
+
+Every field has a documented default; a YAML file only states what differs. Loading goes through
+Drake's ``yaml_load_typed``, which rejects unknown keys, and every dataclass checks its own values
+in ``validate()`` (called from ``__post_init__`` and again when a station is built, because the
+YAML loader assigns fields after construction).
+
+Joint order everywhere is :data:`JOINT_NAMES`; all per-joint vectors have :data:`NUM_JOINTS`
+entries and are motor-side quantities (the gripper's angle is its motor angle, see DESIGN.md).
+"""
+
+import dataclasses as dc
+import math
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_load_typed
+
+JOINT_NAMES = ("waist", "shoulder", "elbow", "wrist", "gripper")
+NUM_JOINTS = len(JOINT_NAMES)
+# An arm's state vector: [θ(5) rad, ω(5) rad/s, τ(5) N·m] (DESIGN.md "Signals and units").
+ARM_STATE_SIZE = 3 * NUM_JOINTS
+
+# The arm model's joint names in JOINT_NAMES order; the gripper motor drives left_finger_joint.
+MODEL_JOINTS = ("joint1", "joint2", "joint3", "joint4", "left_finger_joint")
+# Finger travel per motor radian (m/rad): finger opening = GRIPPER_RADIUS * gripper angle.
+GRIPPER_RADIUS = 0.01
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range, of the wrong size, or unknown."""
+
+
+def _per_joint(name: str, values, *, positive: bool = False, nonnegative: bool = False):
+    if len(values) != NUM_JOINTS:
+        raise ConfigError(f"{name} needs {NUM_JOINTS} values ({', '.join(JOINT_NAMES)}), got {len(values)}")
+    for joint, value in zip(JOINT_NAMES, values, strict=True):
+        _scalar(f"{name}[{joint}]", value, positive=positive, nonnegative=nonnegative)
+
+
+def _scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False):
+    if not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ConfigError(f"{name} must be > 0, got {value}")
+    if nonnegative and value < 0:
+        raise ConfigError(f"{name} must be >= 0, got {value}")
+
+
+def _fill(n: int, value: float):
+    return dc.field(default_factory=lambda: [value] * n)
+
+
+def _vector(*values: float):
+    return dc.field(default_factory=lambda: list(values))
+
+
+class _Validated:
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+
+@dc.dataclass
+class MotorConfig(_Validated):
+    """The simulated plant's true motors (XM430-W350-like); the observers never see these."""
+
+    # K_t, N·m/A at the output shaft.
+    torque_constant: float = 1.75
+    # The driver clamps the current to ±current_limit, A.
+    current_limit: float = 3.2
+    # Coulomb friction per joint, N·m (XM430: 0.02-0.11).
+    coulomb_friction: list[float] = _vector(0.07, 0.09, 0.06, 0.05, 0.04)
+    # Viscous friction per joint, N·m·s/rad.
+    viscous_friction: list[float] = _fill(NUM_JOINTS, 0.02)
+    # Coulomb friction is the ramp F_c·clip(ω / scale, ±1), so the 1 ms explicit step stays stable.
+    friction_velocity_scale: float = 0.02
+    # Encoder resolution, counts per output revolution.
+    encoder_counts_per_rev: int = 4096
+
+    def validate(self):
+        _scalar("motor.torque_constant", self.torque_constant, positive=True)
+        _scalar("motor.current_limit", self.current_limit, positive=True)
+        _per_joint("motor.coulomb_friction", self.coulomb_friction, nonnegative=True)
+        _per_joint("motor.viscous_friction", self.viscous_friction, nonnegative=True)
+        _scalar("motor.friction_velocity_scale", self.friction_velocity_scale, positive=True)
+        _scalar("motor.encoder_counts_per_rev", self.encoder_counts_per_rev, positive=True)
+
+
+@dc.dataclass
+class NominalModelConfig(_Validated):
+    """What the observers and the controller believe about each arm."""
+
+    # Nominal joint inertia J_n, kg·m² (motor side). The true inertia is configuration dependent
+    # and includes the rotor's reflected inertia; these constants are deliberately off by 10-20 %.
+    inertia: list[float] = _vector(0.0115, 0.0120, 0.0100, 0.0090, 0.0095)
+    # Nominal torque constant K_tn, N·m/A. Identified exactly here: an error of x % biases the
+    # force channel by x % of the gravity load, and a released leader then drifts (try 1.70).
+    torque_constant: float = 1.75
+    # The controller clamps its current command here, A (the driver's own limit is higher).
+    current_limit: float = 3.0
+    # Nominal friction used by the RFOB's friction compensation.
+    coulomb_friction: list[float] = _fill(NUM_JOINTS, 0.05)
+    viscous_friction: list[float] = _fill(NUM_JOINTS, 0.015)
+    friction_velocity_scale: float = 0.02
+    # Scale on the link masses of the nominal gravity model (1.0 = the arm's SDF).
+    mass_scale: float = 1.0
+
+    def validate(self):
+        _per_joint("nominal.inertia", self.inertia, positive=True)
+        _scalar("nominal.torque_constant", self.torque_constant, positive=True)
+        _scalar("nominal.current_limit", self.current_limit, positive=True)
+        _per_joint("nominal.coulomb_friction", self.coulomb_friction, nonnegative=True)
+        _per_joint("nominal.viscous_friction", self.viscous_friction, nonnegative=True)
+        _scalar("nominal.friction_velocity_scale", self.friction_velocity_scale, positive=True)
+        _scalar("nominal.mass_scale", self.mass_scale, positive=True)
+
+
+@dc.dataclass
+class ObserverConfig(_Validated):
+    """Cutoffs of the pseudo-differentiator, DOB and RFOB, rad/s."""
+
+    velocity_cutoff: float = 200.0  # g_v
+    dob_cutoff: float = 100.0  # g_d
+    rfob_cutoff: float = 100.0  # g_r
+    # The DOB runs and its estimate is added to τ_ref (acceleration control). Off: τ̂_dis ≡ 0,
+    # the arms run on the PD and force terms alone (an ablation, and to show what breaks).
+    disturbance_observer: bool = True
+    # The RFOB subtracts τ_grav(θ) of the nominal model; off only to show what breaks.
+    gravity_compensation: bool = True
+    # The RFOB subtracts the nominal friction τ_fric(ω̂).
+    friction_compensation: bool = True
+
+    def validate(self):
+        _scalar("observer.velocity_cutoff", self.velocity_cutoff, positive=True)
+        _scalar("observer.dob_cutoff", self.dob_cutoff, positive=True)
+        _scalar("observer.rfob_cutoff", self.rfob_cutoff, positive=True)
+
+
+@dc.dataclass
+class ControllerConfig(_Validated):
+    """Gains of the four-channel bilateral law (DESIGN.md "Control")."""
+
+    # Kp, 1/s² (acceleration per radian of error).
+    position_gain: list[float] = _fill(NUM_JOINTS, 400.0)
+    # Kd, 1/s.
+    velocity_gain: list[float] = _fill(NUM_JOINTS, 40.0)
+    # Kf, dimensionless torque gain on τ̂_l + τ̂_f. 0 turns the force channel off.
+    force_gain: list[float] = _fill(NUM_JOINTS, 1.0)
+
+    def validate(self):
+        _per_joint("controller.position_gain", self.position_gain, nonnegative=True)
+        _per_joint("controller.velocity_gain", self.velocity_gain, nonnegative=True)
+        _per_joint("controller.force_gain", self.force_gain, nonnegative=True)
+
+
+@dc.dataclass
+class OperatorConfig(_Validated):
+    """The simulated human: a joint-space spring-damper on the leader toward a scripted target."""
+
+    # K_h, N·m/rad, and D_h, N·m·s/rad, of the hand.
+    stiffness: list[float] = _vector(3.0, 3.0, 3.0, 2.0, 1.0)
+    damping: list[float] = _vector(0.2, 0.2, 0.2, 0.15, 0.1)
+    # How often the operator updates where the hand is going, s (the hand acts at every step).
+    update_period: float = 0.01
+
+    def validate(self):
+        _scalar("operator.update_period", self.update_period, positive=True)
+        _per_joint("operator.stiffness", self.stiffness, nonnegative=True)
+        _per_joint("operator.damping", self.damping, nonnegative=True)
+
+
+@dc.dataclass
+class StationConfig(_Validated):
+    """A bilateral teleoperation station: two arms, their motors, observers and controller."""
+
+    # Plant step, s (1 kHz, DESIGN.md).
+    time_step: float = 0.001
+    # Period of the encoder/observer/controller updates, s.
+    control_period: float = 0.001
+    # Drake's discrete contact solver; the gripper's coupler constraint needs the SAP family.
+    discrete_contact_approximation: str = "lagged"
+    # World positions (m) of the leader's and follower's base frames on the table.
+    leader_base: list[float] = _vector(0.0, 0.40, 0.0)
+    follower_base: list[float] = _vector(0.0, 0.0, 0.0)
+    # Both arms start here (rad, motor side).
+    initial_positions: list[float] = _vector(0.0, -0.3, 0.3, 0.6, 1.0)
+    motor: MotorConfig = dc.field(default_factory=MotorConfig)
+    nominal: NominalModelConfig = dc.field(default_factory=NominalModelConfig)
+    observer: ObserverConfig = dc.field(default_factory=ObserverConfig)
+    controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
+    operator: OperatorConfig = dc.field(default_factory=OperatorConfig)
+
+    def validate(self):
+        _scalar("time_step", self.time_step, positive=True)
+        _scalar("control_period", self.control_period, positive=True)
+        ratio = self.control_period / self.time_step
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError("control_period must be a whole multiple of time_step")
+        if self.discrete_contact_approximation not in ("sap", "similar", "lagged"):
+            raise ConfigError(
+                "discrete_contact_approximation must be 'sap', 'similar' or 'lagged' (the gripper's "
+                f"coupler constraint needs a SAP-family solver), got {self.discrete_contact_approximation!r}"
+            )
+        for name in ("leader_base", "follower_base"):
+            base = getattr(self, name)
+            if len(base) != 3:
+                raise ConfigError(f"{name} needs 3 values (x, y, z), got {len(base)}")
+            for value in base:
+                _scalar(name, value)
+        _per_joint("initial_positions", self.initial_positions)
+        for part in (self.motor, self.nominal, self.observer, self.controller, self.operator):
+            part.validate()
+
+
+def load_station_config(filename: str | Path | None = None, *, data: str | None = None) -> StationConfig:
+    """Loads a StationConfig from a YAML file or string (unknown keys are errors) and validates it."""
+    try:
+        if data is not None:
+            config = yaml_load_typed(schema=StationConfig, data=data)
+        elif filename is not None:
+            config = yaml_load_typed(schema=StationConfig, filename=str(filename))
+        else:
+            config = StationConfig()
+    except RuntimeError as error:  # yaml_load_typed reports unknown keys as RuntimeError
+        raise ConfigError(str(error)) from error
+    config.validate()
+    return config

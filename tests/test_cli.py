@@ -1,0 +1,61 @@
+"""The command line as a user runs it: JSON on stdout, a replay page, the benchmark's keys."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from biact_drake.config import NUM_JOINTS
+
+TELEOP_KEYS = {
+    "tracking_rms_rad",
+    "leader_target_rms_rad",
+    "force_sum_mean_nm",
+    "true_force_sum_rms_nm",
+    "max_current_ratio",
+    "sim_seconds",
+}
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "biact_drake.cli", *args], capture_output=True, text=True, timeout=300, check=False
+    )
+
+
+def test_teleop_json_is_one_object_on_stdout(tmp_path):
+    html = tmp_path / "replay.html"
+    result = run_cli("teleop", "--duration", "0.5", "--json", "--html", str(html))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)  # nothing but the object
+    assert TELEOP_KEYS <= summary.keys()
+    for key in ("tracking_rms_rad", "leader_target_rms_rad", "force_sum_mean_nm", "true_force_sum_rms_nm"):
+        assert len(summary[key]) == NUM_JOINTS
+    assert summary["sim_seconds"] == pytest.approx(0.5, abs=0.002)
+    page = html.read_text()
+    assert page.startswith("<!DOCTYPE html>")
+    assert "<script src=" not in page  # self-contained
+    from pydrake.geometry import Meshcat
+
+    empty = len(Meshcat().StaticHtml())
+    assert len(page) > empty + 50_000  # the scene and its animation are embedded
+
+
+def test_bad_config_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("controller:\n  velocity_gain: [40, 40, 40]\n")
+    result = run_cli("teleop", "--config", str(bad), "--json")
+    assert result.returncode == 2
+    assert "velocity_gain needs 5 values" in result.stderr
+    assert result.stdout == ""
+
+
+def test_bench_station_prints_its_figures():
+    result = run_cli("bench", "station", "--duration", "0.3", "--json")
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout)
+    assert {"plant_step_us", "diagram_step_us", "ratio", "real_time_factor"} <= figures.keys()
+    assert figures["ratio"] == pytest.approx(figures["diagram_step_us"] / figures["plant_step_us"])

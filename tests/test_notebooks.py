@@ -1,0 +1,25 @@
+"""Each committed notebook runs top to bottom in test mode and is committed without outputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
+STATION_NOTEBOOKS = ["01_bilateral_teleop.ipynb"]
+
+
+@pytest.mark.parametrize("name", STATION_NOTEBOOKS)
+def test_notebook_runs_in_test_mode(name, tmp_path, monkeypatch):
+    monkeypatch.setenv("BIACT_TEST_MODE", "1")
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    notebook = nbformat.read(NOTEBOOKS / name, as_version=4)
+    assert all(not cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code"), "commit it clean"
+    NotebookClient(
+        notebook, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()
+    errors = [out for cell in notebook.cells for out in cell.get("outputs", []) if out.output_type == "error"]
+    assert not errors, errors

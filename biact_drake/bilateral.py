@@ -9,17 +9,18 @@ prediction):
 
 The position channel drives θ_l − θ_f → 0 and the force channel τ̂_l + τ̂_f → 0 (τ̂ are the
 RFOB's reaction torques). :func:`four_channel_torque_reference` is the one implementation of
-the law; :class:`BilateralController` compiles it (it is linear) into one matrix and applies it
-to every driven arm in one update.
+the law; :class:`BilateralController` compiles it (it is linear) into one matrix, a Drake
+``MatrixGain`` that serves every driven arm, so the 1 kHz loop runs in C++.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import MatrixGain, Multiplexer, Saturation
 
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, ControllerConfig, NominalModelConfig
-from biact_drake.observers import linear_map
+from biact_drake.observers import discrete_affine_system, linear_map, update_count
 
 # One arm's row of ArmObserver's ``estimates``: [θ, ω̂, τ̂_res, τ̂_dis].
 ESTIMATE_SIZE = ARM_STATE_SIZE + NUM_JOINTS
@@ -41,7 +42,7 @@ def four_channel_torque_reference(self_state, other_state, disturbance, gains: C
     return inertia * acceleration - 0.5 * gains.force_gain * (tau_s + tau_o) + disturbance
 
 
-class BilateralController(LeafSystem):
+class BilateralController(Diagram):
     """Four-channel bilateral control at the control rate.
 
     Teleop (``autonomous=False``): ``estimates`` holds the leader's and the follower's rows of
@@ -49,8 +50,11 @@ class BilateralController(LeafSystem):
     Autonomous: ``estimates`` holds the follower's row only, and ``leader_command`` the leader
     state [θ, ω, τ] it must be coupled to (the policy's prediction); only the follower is driven.
 
-    ``current`` holds I_ref (A) latched at the last update, for the driven arms in the order of
-    their rows ([leader, follower] in teleop).
+    Inside: ``law`` (the law above, compiled into a matrix, divided by K_tn) → ``current_limit``
+    (clip at the controller's ±I_max) → ``latch``, a discrete system that samples the command
+    once per period, holds it until the next (the 1 ms command delay of a real loop) and counts
+    its updates. ``current`` is the latched I_ref (A) for the driven arms in the order of their
+    rows ([leader, follower] in teleop).
 
     .. pydrake_system::
 
@@ -77,14 +81,6 @@ class BilateralController(LeafSystem):
         self.autonomous = autonomous
         num_driven = 1 if autonomous else 2
         n = NUM_JOINTS * num_driven
-        self._kt = nominal.torque_constant
-        self._current_limit = nominal.current_limit
-
-        self.estimates_input = self.DeclareVectorInputPort("estimates", ESTIMATE_SIZE * num_driven)
-        self.leader_command_input = (
-            self.DeclareVectorInputPort("leader_command", ARM_STATE_SIZE) if autonomous else None
-        )
-        # The law is linear in [estimates, leader_command]: compile it once into a matrix.
         gain_arrays = ControllerConfig(
             position_gain=np.asarray(gains.position_gain, float),
             velocity_gain=np.asarray(gains.velocity_gain, float),
@@ -99,26 +95,39 @@ class BilateralController(LeafSystem):
             return four_channel_torque_reference(rows, other, disturbance, gain_arrays, inertia).ravel()
 
         input_size = ESTIMATE_SIZE + ARM_STATE_SIZE if autonomous else 2 * ESTIMATE_SIZE
-        self._law_matrix = linear_map(law, input_size)
-
+        limit = nominal.current_limit * np.ones(n)
         torque0 = np.zeros(n) if initial_torque_reference is None else np.asarray(initial_torque_reference, float)
-        self._current = self.DeclareDiscreteState(self.current_command(torque0))
-        self._count = self.DeclareDiscreteState(1)
-        self.current_output = self.DeclareStateOutputPort("current", self._current)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        current0 = np.clip(torque0 / nominal.torque_constant, -limit, limit)
 
-    def current_command(self, torque_reference: np.ndarray) -> np.ndarray:
-        """I_ref = clip(τ_ref / K_tn, ±I_max)."""
-        return np.clip(torque_reference / self._kt, -self._current_limit, self._current_limit)
+        builder = DiagramBuilder()
+        law_gain = builder.AddNamedSystem("law", MatrixGain(linear_map(law, input_size) / nominal.torque_constant))
+        saturation = builder.AddNamedSystem("current_limit", Saturation(-limit, limit))
+        latch = builder.AddNamedSystem(
+            "latch",
+            discrete_affine_system(
+                lambda x, u: np.concatenate([u, [x[n] + 1.0]]),
+                lambda x, u: x[:n],
+                n + 1,
+                n,
+                period,
+                np.concatenate([current0, [0.0]]),
+            ),
+        )
+        builder.Connect(law_gain.get_output_port(), saturation.get_input_port())
+        builder.Connect(saturation.get_output_port(), latch.get_input_port())
+        if autonomous:
+            inputs = builder.AddNamedSystem("inputs", Multiplexer([ESTIMATE_SIZE, ARM_STATE_SIZE]))
+            builder.Connect(inputs.get_output_port(), law_gain.get_input_port())
+            builder.ExportInput(inputs.get_input_port(0), "estimates")
+            builder.ExportInput(inputs.get_input_port(1), "leader_command")
+        else:
+            builder.ExportInput(law_gain.get_input_port(), "estimates")
+        builder.ExportOutput(latch.get_output_port(), "current")
+        builder.BuildInto(self)
+        self.estimates_input = self.GetInputPort("estimates")
+        self.leader_command_input = self.GetInputPort("leader_command") if autonomous else None
+        self.current_output = self.GetOutputPort("current")
+        self._latch = latch
 
-    def update_count(self, context) -> int:
-        return int(context.get_discrete_state(self._count).GetAtIndex(0))
-
-    def _update(self, context, discrete_state):
-        z = self.estimates_input.Eval(context)
-        if self.autonomous:
-            z = np.concatenate([z, self.leader_command_input.Eval(context)])
-        torque = self._law_matrix @ z
-        current = np.minimum(np.maximum(torque / self._kt, -self._current_limit), self._current_limit)
-        discrete_state.get_mutable_value(self._current)[:] = current
-        discrete_state.get_mutable_value(self._count)[0] += 1
+    def update_count(self, root_context: Context) -> int:
+        return update_count(self._latch, root_context)

@@ -162,11 +162,8 @@ class OperatorConfig(_Validated):
     # K_h, N·m/rad, and D_h, N·m·s/rad, of the hand.
     stiffness: list[float] = _vector(3.0, 3.0, 3.0, 2.0, 1.0)
     damping: list[float] = _vector(0.2, 0.2, 0.2, 0.15, 0.1)
-    # How often the operator updates where the hand is going, s (the hand acts at every step).
-    update_period: float = 0.01
 
     def validate(self):
-        _scalar("operator.update_period", self.update_period, positive=True)
         _per_joint("operator.stiffness", self.stiffness, nonnegative=True)
         _per_joint("operator.damping", self.damping, nonnegative=True)
 

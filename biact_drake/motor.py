@@ -9,8 +9,8 @@ function, so that the 1 ms explicit step stays stable at rest. The torque reache
 through the arm's transmission (the gripper motor pushes its finger with τ / r_g).
 
 The motor is memoryless and sits on the plant's 1 kHz step, so it is built from Drake's C++
-primitives (Saturation, MatrixGain, Adder): a Python system here costs 10-20 µs per step, a
-tenth of the plant. The encoder is :func:`quantize`, sampled by the observers at their update.
+primitives (Multiplexer, Saturation, MatrixGain): a Python system here costs 15-30 µs per step,
+a tenth of the plant or more. The encoder is :func:`quantize`, sampled by the observers at their update.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder, MatrixGain, Saturation
+from pydrake.systems.primitives import MatrixGain, Multiplexer, Saturation
 
 from biact_drake.arm import TRANSMISSION, ArmJoints
 from biact_drake.config import MODEL_JOINTS, NUM_JOINTS, MotorConfig
@@ -76,23 +76,25 @@ class MotorModel(Diagram):
         to_actuation[actuator, np.arange(n)] = 1.0 / ratio
         coulomb = np.tile(config.coulomb_friction, len(arms))
 
-        current_limit = builder.AddNamedSystem(
-            "current_limit", Saturation(-config.current_limit * np.ones(n), config.current_limit * np.ones(n))
-        )
-        drive = builder.AddNamedSystem("drive", MatrixGain(to_actuation * config.torque_constant))
+        # One Saturation does both nonlinearities: the current clamp and the Coulomb ramp's shape.
+        inputs = builder.AddNamedSystem("inputs", Multiplexer([n, n]))
         velocity = builder.AddNamedSystem("scaled_velocity", MatrixGain(scaled_velocity))
-        coulomb_shape = builder.AddNamedSystem("coulomb_shape", Saturation(-np.ones(n), np.ones(n)))
-        coulomb_torque = builder.AddNamedSystem("coulomb", MatrixGain(-to_actuation @ np.diag(coulomb)))
-        total = builder.AddNamedSystem("total", Adder(2, plant.num_actuators()))
-
-        builder.Connect(current_limit.get_output_port(), drive.get_input_port())
-        builder.Connect(velocity.get_output_port(), coulomb_shape.get_input_port())
-        builder.Connect(coulomb_shape.get_output_port(), coulomb_torque.get_input_port())
-        builder.Connect(drive.get_output_port(), total.get_input_port(0))
-        builder.Connect(coulomb_torque.get_output_port(), total.get_input_port(1))
-        builder.ExportInput(current_limit.get_input_port(), "current")
+        limits = builder.AddNamedSystem(
+            "limits",
+            Saturation(
+                np.concatenate([-config.current_limit * np.ones(n), -np.ones(n)]),
+                np.concatenate([config.current_limit * np.ones(n), np.ones(n)]),
+            ),
+        )
+        torque = builder.AddNamedSystem(
+            "torque", MatrixGain(np.hstack([to_actuation * config.torque_constant, -to_actuation @ np.diag(coulomb)]))
+        )
+        builder.Connect(velocity.get_output_port(), inputs.get_input_port(1))
+        builder.Connect(inputs.get_output_port(), limits.get_input_port())
+        builder.Connect(limits.get_output_port(), torque.get_input_port())
+        builder.ExportInput(inputs.get_input_port(0), "current")
         builder.ExportInput(velocity.get_input_port(), "plant_state")
-        builder.ExportOutput(total.get_output_port(), "actuation")
+        builder.ExportOutput(torque.get_output_port(), "actuation")
         builder.BuildInto(self)
         self.current_input = self.GetInputPort("current")
         self.plant_state_input = self.GetInputPort("plant_state")

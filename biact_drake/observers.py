@@ -9,24 +9,28 @@ Per joint, in the acceleration-reference form of DESIGN.md ("Control"):
 τ̂_res is the reaction torque: the torque the arm exerts on its surroundings, i.e. the negative
 of the generalized force that the operator's hand or a contact applies to the joint.
 
-The filters are discretised with backward Euler at the control period h. The filter steps are
-plain functions, the one definition of the math; :class:`ArmObserver` samples the encoders and
-runs all three for several arms at once in one 1 kHz update. Because the steps are linear in
-their arguments, the observer compiles them once into a single matrix (probing them with unit
-vectors), so an update is a handful of numpy calls: one Python system per observer per arm, or
-a dozen small numpy operations per step, would cost more than the plant itself.
+The filters are discretised with backward Euler at the control period h. The step functions
+below are the one definition of that math. :class:`ArmObserver` runs them for several arms at
+once, as Drake systems that step in C++: each step function is affine in its arguments, so it is
+compiled (probed with unit vectors, then checked) into the matrices of a discrete-time
+``AffineSystem``; the few nonlinear pieces are Drake primitives too (rounding to encoder counts
+through ``WrapToSystem``, the nominal model's gravity through ``InverseDynamics``, the friction
+ramp through ``Saturation``). A Python update at 1 kHz would cost 20-50 µs per step here, a
+third of the plant (see the station benchmark in the README).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.controllers import InverseDynamics
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import AffineSystem, MatrixGain, Multiplexer, Saturation, WrapToSystem
 
 from biact_drake.arm import TRANSMISSION, ArmJoints
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, NominalModelConfig, ObserverConfig
@@ -48,28 +52,58 @@ def observer_step(filter_prev, torque, omega, inertia, cutoff: float, h: float):
     return filtered, filtered - momentum
 
 
-def linear_map(function, input_size: int) -> np.ndarray:
-    """The matrix of a linear function of one vector, found by probing it with unit vectors."""
-    columns = [np.asarray(function(e), dtype=float) for e in np.eye(input_size)]
-    matrix = np.stack(columns, axis=1)
-    # Linearity check on a random input: a non-linear function must not be compiled silently.
+def affine_map(function: Callable[[np.ndarray], np.ndarray], input_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(M, c) with function(z) = M z + c, found by probing with unit vectors and then checked.
+
+    A function that is not affine is an error, never a silent approximation.
+    """
+    offset = np.asarray(function(np.zeros(input_size)), dtype=float)
+    matrix = np.stack([np.asarray(function(e), dtype=float) - offset for e in np.eye(input_size)], axis=1)
     probe = np.random.default_rng(0).standard_normal(input_size)
-    if not np.allclose(matrix @ probe, function(probe), rtol=1e-9, atol=1e-9):
-        raise ValueError(f"{function} is not linear in its input")
+    if not np.allclose(matrix @ probe + offset, function(probe), rtol=1e-9, atol=1e-9):
+        raise ValueError(f"{function} is not affine in its input")
+    return matrix, offset
+
+
+def linear_map(function: Callable[[np.ndarray], np.ndarray], input_size: int) -> np.ndarray:
+    """The matrix of a linear function of one vector (see :func:`affine_map`)."""
+    matrix, offset = affine_map(function, input_size)
+    if np.any(offset != 0.0):
+        raise ValueError(f"{function} is affine, not linear")
     return matrix
+
+
+def discrete_affine_system(
+    update, output, state_size: int, input_size: int, period: float, initial_state
+) -> AffineSystem:
+    """A discrete ``AffineSystem`` with x⁺ = update(x, u) and y = output(x, u), both affine."""
+
+    def on_stack(function):
+        return lambda z: function(z[:state_size], z[state_size:])
+
+    AB, f0 = affine_map(on_stack(update), state_size + input_size)
+    CD, y0 = affine_map(on_stack(output), state_size + input_size)
+    system = AffineSystem(
+        AB[:, :state_size], AB[:, state_size:], f0, CD[:, :state_size], CD[:, state_size:], y0, period
+    )
+    system.configure_default_state(np.asarray(initial_state, dtype=float))
+    return system
+
+
+def update_count(system, root_context: Context) -> int:
+    """How many periodic updates a block built by :func:`discrete_affine_system` with a counter
+    (its last state element) has made."""
+    state = system.GetMyContextFromRoot(root_context).get_discrete_state_vector()
+    return int(state.GetAtIndex(state.size() - 1))
 
 
 class NominalArmModel:
     """The observers' idea of the arms' gravity: the arm model with scaled masses, no geometry.
 
-    For this arm, gravity loads only the three pitch joints, and every link's lever arm about a
-    pitch axis is a sum of a·cos φ + c·sin φ over the cumulative pitch angles φ. So
-    τ_grav(θ) = G [cos φ; sin φ] exactly; G is fitted once from the nominal MultibodyPlant
-    (the fit is checked to be exact, so a model that breaks this structure is an error, not a
-    silent approximation). The plant is kept on ``self.plant``.
+    Holds its own MultibodyPlant with ``num_arms`` copies of the arm (``self.plant``) and a
+    context with the scaled masses (``self.context``). The owner must keep this object alive as
+    long as any system uses the plant: a plant referenced only from C++ can be collected under it.
     """
-
-    _PITCH_JOINTS = (1, 2, 3)  # shoulder, elbow, wrist
 
     def __init__(self, num_arms: int, mass_scale: float = 1.0):
         plant = MultibodyPlant(0.0)
@@ -83,64 +117,40 @@ class NominalArmModel:
             instances.append(instance)
         plant.Finalize()
         self.plant = plant
-        self.num_arms = num_arms
         self.arms = [ArmJoints.of(plant, instance) for instance in instances]
-        context = plant.CreateDefaultContext()
+        self.context = plant.CreateDefaultContext()
         for i in range(plant.num_bodies()):
             body = plant.get_body(BodyIndex(i))
             if body.default_mass() > 0:
-                body.SetMass(context, body.default_mass() * mass_scale)
-        self._context = context
+                body.SetMass(self.context, body.default_mass() * mass_scale)
         # With only 1-dof joints on a welded base, q and v share their indices.
         assert all(np.array_equal(arm.position_indices, arm.velocity_indices) for arm in self.arms)
-        self._motor_to_joint = np.hstack([arm.motor_to_velocity for arm in self.arms])  # (nq, 5N)
-
-        # φ = cumulative pitch angles; features sin([φ + π/2, φ]) = [cos φ, sin φ].
-        n = NUM_JOINTS * num_arms
-        cumulative = np.zeros((3 * num_arms, n))
-        for k in range(num_arms):
-            for row, joint in enumerate(self._PITCH_JOINTS):
-                cumulative[3 * k + row, NUM_JOINTS * k + 1 : NUM_JOINTS * k + joint + 1] = 1.0
-        self._phase = np.vstack([cumulative, cumulative])
-        self._offset = np.concatenate([np.full(3 * num_arms, np.pi / 2), np.zeros(3 * num_arms)])
-        samples = np.random.default_rng(1).uniform(-2.0, 2.0, size=(40, n))
-        features = np.sin(samples @ self._phase.T + self._offset)
-        torques = np.array([self.gravity_torque_exact(theta) for theta in samples])
-        solution, *_ = np.linalg.lstsq(features, torques, rcond=None)
-        self._gravity_matrix = solution.T
-        worst = np.abs(features @ solution - torques).max()
-        if worst > 1e-9:
-            raise ValueError(f"the arm model's gravity is not of the form G[cos φ; sin φ] (residual {worst:.2e} N·m)")
-
-    def gravity_torque_exact(self, motor_angles: np.ndarray) -> np.ndarray:
-        """τ_grav(θ) from the MultibodyPlant itself (slow: for fitting and tests)."""
-        self.plant.SetPositions(self._context, self._motor_to_joint @ motor_angles)
-        return -self._motor_to_joint.T @ self.plant.CalcGravityGeneralizedForces(self._context)
-
-    @property
-    def num_features(self) -> int:
-        return self._phase.shape[0]
-
-    def features(self, motor_angles: np.ndarray, scale: float = 1.0) -> np.ndarray:
-        """[cos φ; sin φ] of the cumulative pitch angles φ of ``scale`` · motor_angles."""
-        return np.sin(self._phase @ (motor_angles * scale) + self._offset)
-
-    def torque_from_features(self, features: np.ndarray) -> np.ndarray:
-        return self._gravity_matrix @ features
+        # Motor angles → joint positions (the coupled finger copies the driven one); its
+        # transpose maps joint forces back to motor torques.
+        self.motor_to_joint = np.hstack([arm.motor_to_velocity for arm in self.arms])  # (nq, 5N)
 
     def gravity_torque(self, motor_angles: np.ndarray) -> np.ndarray:
         """τ_grav(θ): motor torques (5 per arm) that hold the arms still against gravity."""
-        return self.torque_from_features(self.features(motor_angles))
+        self.plant.SetPositions(self.context, self.motor_to_joint @ np.asarray(motor_angles, dtype=float))
+        return -self.motor_to_joint.T @ self.plant.CalcGravityGeneralizedForces(self.context)
 
 
-class ArmObserver(LeafSystem):
-    """Encoder sampling, velocity, DOB and RFOB for the named arms, in one 1 kHz update.
+class ArmObserver(Diagram):
+    """Encoder sampling, velocity, DOB and RFOB for the named arms, updated at 1 kHz.
 
-    At each update the encoders are sampled (the plant's motor angles quantised to
-    ``encoder_counts_per_rev``) and the three filters step once. ``current`` is the controller's
-    latched command; K_tn·current is the τ_ref that the DOB and RFOB see, paired with the angle
-    sample it produced (the command latched one period before). The RFOB's friction
-    compensation uses the previous velocity estimate (1 ms old), which keeps the step linear.
+    Inside (named subsystems, stacked over all arms, five joints each):
+
+        plant_state → encoder_counts ─┬→ encoder_rounding ─┐
+                                      └────────────────────┴→ encoder → velocity → friction_ramp ─┬→ nominal_state → nominal_gravity ─┐
+                                                                                                  └──────────────────────────────────┤
+                                                                                        current ────────────────────────────────────┴→ force_inputs → force_observers → estimates
+
+    ``velocity`` outputs [θ, ω̂, ω̂/ε]; ``friction_ramp`` clips the last part to clip(ω̂/ε, ±1).
+
+    ``velocity`` and ``force_observers`` are discrete AffineSystems (the pseudo-derivative; DOB
+    and RFOB together) compiled from the step functions above; each also counts its updates.
+    The DOB and RFOB pair each angle sample with the torque that produced it: K_tn times the
+    current command that was latched one period earlier.
 
     .. pydrake_system::
 
@@ -153,9 +163,9 @@ class ArmObserver(LeafSystem):
         - <arm>_state
         - <arm>_disturbance
 
-    ``estimates`` stacks, per arm in ``arm_names`` order, [θ, ω̂, τ̂_res, τ̂_dis] (20 numbers):
-    what the controller reads, in one port evaluation. ``<arm>_state`` is that arm's 15-vector
-    [θ, ω̂, τ̂_res] and ``<arm>_disturbance`` its τ̂_dis (5).
+    ``estimates`` stacks, per arm in ``arm_names`` order, [θ, ω̂, τ̂_res, τ̂_dis] (20 numbers),
+    what the controller reads. ``<arm>_state`` is that arm's 15-vector [θ, ω̂, τ̂_res] and
+    ``<arm>_disturbance`` its τ̂_dis (5).
     """
 
     def __init__(
@@ -178,103 +188,132 @@ class ArmObserver(LeafSystem):
         self.arm_names = tuple(arm_names)
         num_arms = len(self.arm_names)
         n = NUM_JOINTS * num_arms
-        self._n = n
-        self._config = observer
-        self._kt = nominal.torque_constant
+        h = period
         self.nominal_model = NominalArmModel(num_arms, nominal.mass_scale)
-        self._q_index = np.concatenate([arm.position_indices for arm in arms])
+        nominal_plant = self.nominal_model.plant
+        nominal_nv = nominal_plant.num_velocities()
         inertia = np.tile(nominal.inertia, num_arms)
         coulomb = np.tile(nominal.coulomb_friction, num_arms)
         viscous = np.tile(nominal.viscous_friction, num_arms)
-        gravity = self.nominal_model
-        num_features = gravity.num_features
-        # Encoder: counts = rint(q / (ratio · step)); the step function turns counts into angles.
-        encoder_step = 2.0 * np.pi / counts_per_rev
-        self._counts_per_unit = 1.0 / (np.tile(TRANSMISSION, num_arms) * encoder_step)
-        self._inverse_velocity_scale = 1.0 / nominal.friction_velocity_scale
-        self._encoder_step = encoder_step
+        count_step = 2.0 * np.pi / counts_per_rev
 
-        # One update, as one matrix applied to
-        #   z = [previous estimates (4n), y_dis, y_res, τ_ref (3n), encoder counts (n),
-        #        gravity features (num_features), friction ramp clip(ω_prev/ε, ±1) (n), current (n)]
-        # giving [estimates (4n), y_dis, y_res, τ_ref for the next update (3n)]. The nonlinear
-        # pieces (rounding, the sines of the gravity model, the friction ramp) are computed
-        # outside; every linear operation, including the scalings, lives in the matrix.
-        sizes = [4 * n, n, n, n, n, num_features, n, n]
+        # Encoders: counts u = q / (ratio · step) as a real number; WrapToSystem gives its
+        # residual r = u − round(u) in [−½, ½), so the reading is step · (u − r).
+        to_counts = np.zeros((n, plant.num_multibody_states()))
+        q_index = np.concatenate([arm.position_indices for arm in arms])
+        to_counts[np.arange(n), q_index] = 1.0 / (np.tile(TRANSMISSION, num_arms) * count_step)
 
-        def step(z):
-            previous, y_dis, y_res, torque, counts, features, ramp, current = np.split(z, np.cumsum(sizes)[:-1])
-            previous = previous.reshape(num_arms, 4, NUM_JOINTS)
-            theta_prev, omega_prev = previous[:, 0].ravel(), previous[:, 1].ravel()
-            theta = counts * encoder_step
-            omega = pseudo_derivative_step(theta, theta_prev, omega_prev, observer.velocity_cutoff, period)
-            y_dis, disturbance = observer_step(y_dis, torque, omega, inertia, observer.dob_cutoff, period)
+        def velocity_update(x, u):
+            theta_prev, omega_prev, count = x[:n], x[n : 2 * n], x[2 * n]
+            theta = count_step * (u[:n] - u[n:])
+            omega = pseudo_derivative_step(theta, theta_prev, omega_prev, observer.velocity_cutoff, h)
+            return np.concatenate([theta, omega, [count + 1.0]])
+
+        def velocity_output(x, u):
+            # [θ, ω̂, ω̂/ε]: the last part becomes the friction ramp in the next Saturation.
+            theta_omega = velocity_update(x, u)[: 2 * n]
+            return np.concatenate([theta_omega, theta_omega[n:] / nominal.friction_velocity_scale])
+
+        def force_terms(x, u):
+            y_dis, y_res, torque = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
+            theta, omega, ramp = u[:n], u[n : 2 * n], u[2 * n : 3 * n]
+            gravity_generalized, current = u[3 * n : 3 * n + nominal_nv], u[3 * n + nominal_nv :]
+            y_dis, disturbance = observer_step(y_dis, torque, omega, inertia, observer.dob_cutoff, h)
             if not observer.disturbance_observer:
                 disturbance = np.zeros(n)
             load = np.zeros(n)
             if observer.gravity_compensation:
-                load = load + gravity.torque_from_features(features)
+                load = load + self.nominal_model.motor_to_joint.T @ gravity_generalized
             if observer.friction_compensation:
-                # friction_torque(ω_prev) with its ramp precomputed: F_c·ramp + b·ω_prev.
-                load = load + coulomb * ramp + viscous * omega_prev
-            y_res, reaction = observer_step(y_res, torque - load, omega, inertia, observer.rfob_cutoff, period)
-            next_torque = nominal.torque_constant * current
-            return np.concatenate([self._stack(theta, omega, reaction, disturbance), y_dis, y_res, next_torque])
-
-        self._step_matrix = linear_map(step, sum(sizes))
-        self._omega_index = np.arange(4 * n).reshape(num_arms, 4, NUM_JOINTS)[:, 1].ravel()
+                load = load + coulomb * ramp + viscous * omega  # friction_torque() with its ramp done
+            y_res, reaction = observer_step(y_res, torque - load, omega, inertia, observer.rfob_cutoff, h)
+            estimates = _stack(theta, omega, reaction, disturbance)
+            return estimates, np.concatenate([y_dis, y_res, nominal.torque_constant * current, [x[3 * n] + 1.0]])
 
         theta0 = quantize(np.asarray(initial_positions, dtype=float).reshape(n), counts_per_rev)
         gravity0 = self.nominal_model.gravity_torque(theta0)
         zeros = np.zeros(n)
-        # The DOB's filter starts at the gravity load, so that the arms start held.
-        disturbance0 = gravity0 if observer.disturbance_observer else zeros
-
-        self.plant_state_input = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
-        self.current_input = self.DeclareVectorInputPort("current", n)
-        self._estimates = self.DeclareDiscreteState(self._stack(theta0, zeros, zeros, disturbance0))
-        # Filter memory: [y_dis, y_res, τ_ref of the last period, update count]. Starting with
-        # y_dis = τ_ref = τ_grav(θ0) means the arms start held, without a sag transient.
-        self._memory = self.DeclareDiscreteState(np.concatenate([gravity0, zeros, gravity0, [0.0]]))
-        self.estimates_output = self.DeclareStateOutputPort("estimates", self._estimates)
-        self.state_outputs = {}
-        self.disturbance_outputs = {}
+        builder = DiagramBuilder()
+        encoder_counts = builder.AddNamedSystem("encoder_counts", MatrixGain(to_counts))
+        rounding = WrapToSystem(n)
+        for i in range(n):
+            rounding.set_interval(i, -0.5, 0.5)
+        rounding = builder.AddNamedSystem("encoder_rounding", rounding)
+        encoder = builder.AddNamedSystem("encoder", Multiplexer([n, n]))
+        velocity = builder.AddNamedSystem(
+            "velocity",
+            discrete_affine_system(
+                velocity_update, velocity_output, 2 * n + 1, 2 * n, h, np.concatenate([theta0, zeros, [0.0]])
+            ),
+        )
+        to_nominal_state = np.zeros((nominal_plant.num_multibody_states(), 3 * n))
+        to_nominal_state[: nominal_plant.num_positions(), :n] = self.nominal_model.motor_to_joint
+        nominal_state = builder.AddNamedSystem("nominal_state", MatrixGain(to_nominal_state))
+        # Keeps a reference to nominal_plant, which self.nominal_model keeps alive.
+        gravity = builder.AddNamedSystem(
+            "nominal_gravity",
+            InverseDynamics(
+                nominal_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation, self.nominal_model.context
+            ),
+        )
+        # Passes θ and ω̂ through and clips ω̂/ε to the friction ramp clip(ω̂/ε, ±1).
+        unbounded = np.full(2 * n, np.inf)
+        friction_ramp = builder.AddNamedSystem(
+            "friction_ramp",
+            Saturation(np.concatenate([-unbounded, -np.ones(n)]), np.concatenate([unbounded, np.ones(n)])),
+        )
+        force_inputs = builder.AddNamedSystem("force_inputs", Multiplexer([3 * n, nominal_nv, n]))
+        # The DOB's filter and τ_ref start at the gravity load, so that the arms start held.
+        force = builder.AddNamedSystem(
+            "force_observers",
+            discrete_affine_system(
+                lambda x, u: force_terms(x, u)[1],
+                lambda x, u: force_terms(x, u)[0],
+                3 * n + 1,
+                4 * n + nominal_nv,
+                h,
+                np.concatenate([gravity0 if observer.disturbance_observer else zeros, zeros, gravity0, [0.0]]),
+            ),
+        )
+        builder.Connect(encoder_counts.get_output_port(), rounding.get_input_port())
+        builder.Connect(encoder_counts.get_output_port(), encoder.get_input_port(0))
+        builder.Connect(rounding.get_output_port(), encoder.get_input_port(1))
+        builder.Connect(encoder.get_output_port(), velocity.get_input_port())
+        builder.Connect(velocity.get_output_port(), friction_ramp.get_input_port())
+        builder.Connect(friction_ramp.get_output_port(), nominal_state.get_input_port())
+        builder.Connect(nominal_state.get_output_port(), gravity.get_input_port_estimated_state())
+        builder.Connect(friction_ramp.get_output_port(), force_inputs.get_input_port(0))
+        builder.Connect(gravity.get_output_port_generalized_force(), force_inputs.get_input_port(1))
+        builder.Connect(force_inputs.get_output_port(), force.get_input_port())
+        builder.ExportInput(encoder_counts.get_input_port(), "plant_state")
+        builder.ExportInput(force_inputs.get_input_port(2), "current")
+        builder.ExportOutput(force.get_output_port(), "estimates")
+        # Per-arm views of the estimates, for logging and recording (evaluated only when read).
         for k, name in enumerate(self.arm_names):
             base = 4 * NUM_JOINTS * k
-            self.state_outputs[name] = self.DeclareVectorOutputPort(
-                f"{name}_state", ARM_STATE_SIZE, self._slice_output(base, ARM_STATE_SIZE), {self.xd_ticket()}
-            )
-            self.disturbance_outputs[name] = self.DeclareVectorOutputPort(
-                f"{name}_disturbance",
-                NUM_JOINTS,
-                self._slice_output(base + ARM_STATE_SIZE, NUM_JOINTS),
-                {self.xd_ticket()},
-            )
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+            for suffix, start, size in (
+                ("state", base, ARM_STATE_SIZE),
+                ("disturbance", base + ARM_STATE_SIZE, NUM_JOINTS),
+            ):
+                select = np.zeros((size, 4 * n))
+                select[np.arange(size), start + np.arange(size)] = 1.0
+                view = builder.AddNamedSystem(f"{name}_{suffix}", MatrixGain(select))
+                builder.Connect(force.get_output_port(), view.get_input_port())
+                builder.ExportOutput(view.get_output_port(), f"{name}_{suffix}")
+        builder.BuildInto(self)
 
-    @staticmethod
-    def _stack(theta, omega, reaction, disturbance) -> np.ndarray:
-        """Per-arm [θ, ω̂, τ̂_res, τ̂_dis] rows, flattened arm after arm."""
-        return np.stack([a.reshape(-1, NUM_JOINTS) for a in (theta, omega, reaction, disturbance)], axis=1).ravel()
+        self.plant_state_input = self.GetInputPort("plant_state")
+        self.current_input = self.GetInputPort("current")
+        self.estimates_output = self.GetOutputPort("estimates")
+        self.state_outputs = {name: self.GetOutputPort(f"{name}_state") for name in self.arm_names}
+        self.disturbance_outputs = {name: self.GetOutputPort(f"{name}_disturbance") for name in self.arm_names}
+        self._counted = [velocity, force]
 
-    def _slice_output(self, start: int, size: int):
-        def calc(context, output: BasicVector):
-            output.SetFromVector(context.get_discrete_state(self._estimates).value()[start : start + size])
+    def update_counts(self, root_context: Context) -> dict[str, int]:
+        """Updates made so far by each of the observer's 1 kHz blocks."""
+        return {system.get_name(): update_count(system, root_context) for system in self._counted}
 
-        return calc
 
-    def update_count(self, context) -> int:
-        return int(context.get_discrete_state(self._memory).value()[-1])
-
-    def _update(self, context, discrete_state):
-        estimates = discrete_state.get_mutable_value(self._estimates)  # holds the previous values
-        memory = discrete_state.get_mutable_value(self._memory)
-        x = self.plant_state_input.Eval(context)
-        counts = np.rint(x[self._q_index] * self._counts_per_unit)  # the encoders
-        features = self.nominal_model.features(counts, self._encoder_step)
-        ramp = np.minimum(np.maximum(estimates[self._omega_index] * self._inverse_velocity_scale, -1.0), 1.0)
-        z = np.concatenate((estimates, memory[:-1], counts, features, ramp, self.current_input.Eval(context)))
-        result = self._step_matrix @ z
-        estimates[:] = result[: estimates.size]
-        memory[:-1] = result[estimates.size :]
-        memory[-1] += 1
+def _stack(theta, omega, reaction, disturbance) -> np.ndarray:
+    """Per-arm [θ, ω̂, τ̂_res, τ̂_dis] rows, flattened arm after arm."""
+    return np.stack([a.reshape(-1, NUM_JOINTS) for a in (theta, omega, reaction, disturbance)], axis=1).ravel()

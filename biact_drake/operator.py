@@ -1,7 +1,7 @@
 """The simulated human operator: a hand that pulls the leader toward a scripted target.
 
-Two parts, as in a person: :class:`HumanOperator` decides where the hand should be (a scripted
-plan, updated at the operator's rate, 100 Hz by default), and :class:`OperatorHand` is the hand's
+Two parts, as in a person: the operator decides where the hand should be (a scripted
+:class:`WaypointPlan`, see :func:`MakeScriptedOperator`), and :class:`OperatorHand` is the hand's
 impedance on the leader at every plant step, a joint-space spring-damper
 
     τ_h = K_h (θ* − θ_l) + D_h (ω* − ω_l)
@@ -19,7 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import MatrixGain, Multiplexer
+from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, Multiplexer, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from biact_drake.arm import TRANSMISSION, ArmJoints
 from biact_drake.config import NUM_JOINTS, OperatorConfig
@@ -52,6 +53,19 @@ class WaypointPlan:
     def duration(self) -> float:
         return float(self.times[-1])
 
+    def trajectory(self, sample_period: float = 0.01) -> PiecewisePolynomial:
+        """The plan as a C¹ piecewise cubic through samples of :meth:`target` every ``sample_period``.
+
+        Exact (position and rate) at the samples; between them the cubic differs from the
+        minimum-jerk quintic by less than 1e-6 rad for the moves used here. It starts at t = 0
+        and rests at the last waypoint after the plan's end.
+        """
+        times = np.append(np.arange(0.0, self.duration, sample_period), [self.duration, self.duration + 1.0])
+        samples = [self.target(t) for t in times]
+        positions = np.array([p for p, _ in samples]).T
+        rates = np.array([r for _, r in samples]).T
+        return PiecewisePolynomial.CubicHermite(times, positions, rates)
+
     def target(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(θ*, ω*) at time t; holds the first and last waypoints outside the plan."""
         times, positions = self.times, self.positions
@@ -64,39 +78,20 @@ class WaypointPlan:
         return positions[k - 1] + blend * step, rate / (t1 - t0) * step
 
 
-class HumanOperator(LeafSystem):
-    """Where the operator's hand wants the leader to be: the plan's target, sampled periodically.
+def MakeScriptedOperator(plan: WaypointPlan | None, rest_positions) -> LeafSystem:
+    """Where the scripted operator's hand wants the leader: ``hand_target`` = [θ*(t), ω*(t)].
 
-    With ``plan=None`` the operator holds still at ``rest_positions`` (use it with a hand whose
-    impedance is zero for "no operator input").
-
-    .. pydrake_system::
-
-        name: HumanOperator
-        output_ports:
-        - hand_target
-
-    ``hand_target`` is [θ* (5), ω* (5)], motor side, latched at the last update.
+    A C++ TrajectorySource over :meth:`WaypointPlan.trajectory`: a Python system anywhere in the
+    1 kHz diagram costs ≈ 15 µs per step (pybind's virtual-call trampolines), a tenth of the
+    plant. With ``plan=None`` the target rests at ``rest_positions`` (pair it with a disengaged
+    hand for "no operator input").
     """
-
-    def __init__(self, plan: WaypointPlan | None, *, period: float, rest_positions=None):
-        super().__init__()
-        self.plan = plan
-        self._period = period
-        if plan is None:
-            initial = np.concatenate([np.asarray(rest_positions, float), np.zeros(NUM_JOINTS)])
-        else:
-            initial = np.concatenate(plan.target(0.0))
-        self._target = self.DeclareDiscreteState(initial)
-        self.hand_target_output = self.DeclareStateOutputPort("hand_target", self._target)
-        if plan is not None:
-            self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-
-    def _update(self, context, discrete_state):
-        # Latch the target for the coming period: the plan's value at its middle, so that the
-        # held target neither leads nor lags the plan on average.
-        t = context.get_time() + 0.5 * self._period
-        discrete_state.get_mutable_value(self._target)[:] = np.concatenate(self.plan.target(t))
+    if plan is None:
+        source = ConstantVectorSource(np.concatenate([np.asarray(rest_positions, float), np.zeros(NUM_JOINTS)]))
+    else:
+        source = TrajectorySource(plan.trajectory(), output_derivative_order=1)
+    source.set_name("operator")
+    return source
 
 
 class OperatorHand(Diagram):

@@ -10,8 +10,10 @@ Diagram (names as added to the builder):
                                          ▲                                              │
                                          └──────────────── current ─────────────────────┘
 
-Every block that runs at 1 kHz and holds state (observer, controller) is a Python LeafSystem with
-one periodic update; the memoryless parts on the plant's step (motors, hand) are C++ primitives.
+Everything on the 1 kHz path steps in C++: the observer's and controller's math is written once
+in Python (observers.py, bilateral.py) and compiled into Drake primitives (discrete AffineSystems,
+MatrixGain, Saturation, ...), because a Python system anywhere in the diagram costs ≈ 15 µs per
+step, and each small numpy call in an update 1-3 µs, against a 160 µs plant.
 
 The leader (model instance "leader") and the follower ("follower") are two copies of
 models/omx_arm.sdf on one table. The leader touches nothing: its geometry is filtered out of
@@ -36,7 +38,7 @@ from biact_drake.bilateral import BilateralController
 from biact_drake.config import StationConfig
 from biact_drake.motor import MotorModel, apply_viscous_friction
 from biact_drake.observers import ARM_MODEL, ArmObserver
-from biact_drake.operator import HumanOperator, OperatorHand, WaypointPlan
+from biact_drake.operator import MakeScriptedOperator, OperatorHand, WaypointPlan
 from biact_drake.resources import add_models_package, model_url
 
 LEADER, FOLLOWER = "leader", "follower"
@@ -158,14 +160,11 @@ def MakeBilateralStation(
     builder.Connect(plant.get_state_output_port(), motors.plant_state_input)
     builder.Connect(motors.actuation_output, plant.get_actuation_input_port())
 
-    operator = builder.AddNamedSystem(
-        "operator",
-        HumanOperator(operator_plan, period=config.operator.update_period, rest_positions=config.initial_positions),
-    )
+    operator = builder.AddSystem(MakeScriptedOperator(operator_plan, config.initial_positions))
     hand = builder.AddNamedSystem(
         "hand", OperatorHand(plant, arms[LEADER], config.operator, engaged=operator_plan is not None)
     )
-    builder.Connect(operator.hand_target_output, hand.hand_target_input)
+    builder.Connect(operator.get_output_port(), hand.hand_target_input)
     builder.Connect(plant.get_state_output_port(), hand.plant_state_input)
     if disturbance_input:
         to_generalized = np.hstack([arms[role].motor_to_generalized_force() for role in ARM_ROLES])
@@ -191,7 +190,7 @@ def MakeBilateralStation(
         builder.ExportOutput(observer.state_outputs[role], f"{role}_state")
         builder.ExportOutput(observer.disturbance_outputs[role], f"{role}_disturbance")
     builder.ExportOutput(controller.current_output, "current")
-    builder.ExportOutput(operator.hand_target_output, "hand_target")
+    builder.ExportOutput(operator.get_output_port(), "hand_target")
     builder.ExportOutput(hand.hand_torque_output, "hand_torque")
     builder.ExportOutput(contact_to_motor.get_output_port(), "follower_contact_torque")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")

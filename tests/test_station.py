@@ -45,13 +45,14 @@ def test_control_blocks_update_exactly_1000_times_per_second():
     simulator = Simulator(diagram)
     simulator.AdvanceTo(1.0)
     context = simulator.get_context()
-    for name in ("observer", "controller"):
-        system = diagram.GetSubsystemByName(name)
-        assert system.update_count(system.GetMyContextFromRoot(context)) == 1000, name
+    observer, controller = diagram.GetSubsystemByName("observer"), diagram.GetSubsystemByName("controller")
+
+    def counts():
+        return {**observer.update_counts(context), "controller": controller.update_count(context)}
+
+    assert counts() == {"velocity": 1000, "force_observers": 1000, "controller": 1000}
     simulator.AdvanceTo(2.5)
-    for name in ("observer", "controller"):
-        system = diagram.GetSubsystemByName(name)
-        assert system.update_count(system.GetMyContextFromRoot(context)) == 2500, name
+    assert counts() == {"velocity": 2500, "force_observers": 2500, "controller": 2500}
 
 
 # ---------------------------------------------------------------------------------------------

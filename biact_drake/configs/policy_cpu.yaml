@@ -1,0 +1,35 @@
+# Bi-ACT small enough for 2 CPU cores: ≤ 10 ms per query (a 100 Hz loop can query every step) and
+# ≈ 0.2 s per training step at batch 8, so 12 000 steps on 50 episodes take about 45 minutes.
+# Record at 128×96 to skip resizing. Fields not named here take the defaults in
+# biact_drake/policy/config.py.
+use_force: true
+cameras: [gripper, overhead]
+image_height: 96
+image_width: 128
+chunk_size: 100
+hidden_dim: 256
+ffn_dim: 512
+num_heads: 8
+encoder_layers: 2
+decoder_layers: 1
+vae_encoder_layers: 2
+latent_dim: 32
+dropout: 0.1
+# A quarter-width ResNet-18 (channels 16-128), trained from scratch with GroupNorm.
+backbone_width: 16
+backbone_norm: group
+backbone_weights: null
+# Small data, small model: a little image augmentation against overfitting.
+augment_shift: 0.04
+augment_brightness: 0.1
+kl_weight: 10.0
+# From scratch, a small transformer wants a larger rate than ACT's fine-tuning 1e-5.
+lr: 1.0e-4
+backbone_lr: 1.0e-4
+weight_decay: 1.0e-4
+batch_size: 8
+steps: 12000
+seed: 0
+val_fraction: 0.1
+val_every: 500
+val_batches: 4

@@ -1,0 +1,252 @@
+"""Episode files: one HDF5 file per demonstration, the ALOHA/ACT layout extended for bilateral data.
+
+Layout (schema version 1, DESIGN.md "Episode files"), all written at ``record_rate_hz``::
+
+    /observations/qpos     (T, 5)  follower θ, rad
+    /observations/qvel     (T, 5)  follower ω, rad/s
+    /observations/effort   (T, 5)  follower τ (RFOB estimate), N·m
+    /observations/images/<camera>  (T, H, W, 3) uint8 RGB, cameras "gripper" and "overhead"
+    /action                (T, 15) the leader's [θ, ω, τ]: what the policy learns to output
+    /leader/qpos, /leader/qvel, /leader/effort  (T, 5) the leader's own signals
+
+    attributes: schema_version (int), task, object, seed, control_rate_hz, record_rate_hz,
+                success_<stage> (bool, one per task stage)
+
+Joint order is :data:`biact_drake.config.JOINT_NAMES`. A file is written under a temporary name and
+renamed when complete (:func:`write_episode`), so a file that ends in ``.hdf5`` is whole; the
+reader still checks every file (:func:`open_episode`) and raises :class:`EpisodeFormatError` for a
+foreign, truncated or wrong-version one. This module is deliberately small: the recorder builds on
+it.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from biact_drake.atomic import atomic_path
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS
+
+SCHEMA_VERSION = 1
+CAMERA_NAMES = ("gripper", "overhead")
+EPISODE_SUFFIX = ".hdf5"
+# Suffix of a file still being written; it never matches ``*.hdf5``.
+
+REQUIRED_ATTRS = ("schema_version", "task", "object", "seed", "control_rate_hz", "record_rate_hz")
+_ARM_KEYS = ("qpos", "qvel", "effort")
+
+
+class EpisodeFormatError(ValueError):
+    """A file is not a readable episode of this schema (foreign, truncated or another version)."""
+
+
+@dc.dataclass
+class Episode:
+    """One demonstration in memory. Arrays are time-major; state vectors are [θ(5), ω(5), τ(5)]."""
+
+    # (T, 15) follower state: /observations/qpos, qvel, effort side by side.
+    follower: np.ndarray
+    # (T, 15) the policy's target: /action.
+    action: np.ndarray
+    # (T, 15) the leader's own signals: /leader/qpos, qvel, effort side by side.
+    leader: np.ndarray
+    # camera name -> (T, H, W, 3) uint8; empty when read with images=False.
+    images: dict[str, np.ndarray] = dc.field(default_factory=dict)
+    # File attributes (schema_version, task, object, seed, rates, success_<stage>).
+    attrs: dict = dc.field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.action)
+
+
+def list_episodes(directory: str | Path) -> list[Path]:
+    """The complete episode files in ``directory``, sorted by name (partial files are skipped)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"episode directory {directory} does not exist")
+    return sorted(p for p in directory.glob(f"*{EPISODE_SUFFIX}") if p.is_file())
+
+
+def open_episode(path: str | Path) -> h5py.File:
+    """Opens an episode file read-only after checking its schema; the caller closes it."""
+    path = Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:  # h5py raises OSError for truncated and non-HDF5 files alike
+        raise EpisodeFormatError(f"{path} is not a readable HDF5 episode file ({e})") from e
+    try:
+        check_episode(f, path)
+    except BaseException:
+        f.close()
+        raise
+    return f
+
+
+def check_episode(f: h5py.File, path: str | Path = "<episode>") -> int:
+    """Checks version, attributes, keys and shapes of an open file; returns its length T."""
+    if "schema_version" not in f.attrs:
+        raise EpisodeFormatError(f"{path} has no schema_version attribute: not a biact-drake episode")
+    version = int(f.attrs["schema_version"])
+    if version != SCHEMA_VERSION:
+        raise EpisodeFormatError(
+            f"{path} has episode schema version {version}; this reader reads version {SCHEMA_VERSION}"
+        )
+    missing = [a for a in REQUIRED_ATTRS if a not in f.attrs]
+    if missing:
+        raise EpisodeFormatError(f"{path} lacks the attribute(s) {missing}")
+    try:
+        action = f["action"]
+        arm = [f[f"{group}/{key}"] for group in ("observations", "leader") for key in _ARM_KEYS]
+        images = f["observations/images"]
+    except KeyError as e:
+        raise EpisodeFormatError(f"{path} lacks a required dataset: {e}") from e
+    length = action.shape[0]
+    if action.shape != (length, ARM_STATE_SIZE):
+        raise EpisodeFormatError(f"{path}: /action has shape {action.shape}, expected (T, {ARM_STATE_SIZE})")
+    if length == 0:
+        raise EpisodeFormatError(f"{path} holds no time steps")
+    for d in arm:
+        if d.shape != (length, NUM_JOINTS):
+            raise EpisodeFormatError(f"{path}: {d.name} has shape {d.shape}, expected ({length}, {NUM_JOINTS})")
+    for name in CAMERA_NAMES:
+        if name not in images:
+            raise EpisodeFormatError(f"{path} has no /observations/images/{name}")
+        shape = images[name].shape
+        if len(shape) != 4 or shape[0] != length or shape[3] != 3:
+            raise EpisodeFormatError(
+                f"{path}: /observations/images/{name} has shape {shape}, expected ({length}, H, W, 3)"
+            )
+    return length
+
+
+def _arm_state(f: h5py.File, group: str) -> np.ndarray:
+    return np.concatenate([np.asarray(f[f"{group}/{key}"], dtype=np.float64) for key in _ARM_KEYS], axis=1)
+
+
+def read_episode(path: str | Path, *, images: bool = True) -> Episode:
+    """Reads a whole episode; ``images=False`` skips the camera streams (the low-dimensional part only)."""
+    with open_episode(path) as f:
+        try:
+            return Episode(
+                follower=_arm_state(f, "observations"),
+                action=np.asarray(f["action"], dtype=np.float64),
+                leader=_arm_state(f, "leader"),
+                images={name: np.asarray(f[f"observations/images/{name}"]) for name in CAMERA_NAMES} if images else {},
+                attrs={k: _plain(v) for k, v in f.attrs.items()},
+            )
+        except OSError as e:  # a dataset whose chunks were cut off
+            raise EpisodeFormatError(f"{path} is truncated or corrupt ({e})") from e
+
+
+def _plain(value):
+    """HDF5 attribute values as plain Python values."""
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def write_episode(path: str | Path, episode: Episode) -> Path:
+    """Writes ``episode`` to ``path`` atomically: a temporary name first, renamed when complete."""
+    path = Path(path)
+    length = len(episode)
+    for name, array in (("follower", episode.follower), ("action", episode.action), ("leader", episode.leader)):
+        if array.shape != (length, ARM_STATE_SIZE):
+            raise ValueError(f"episode.{name} has shape {array.shape}, expected ({length}, {ARM_STATE_SIZE})")
+    if set(episode.images) != set(CAMERA_NAMES):
+        raise ValueError(f"episode.images needs exactly the cameras {CAMERA_NAMES}, got {sorted(episode.images)}")
+    attrs = dict(episode.attrs)
+    attrs.setdefault("schema_version", SCHEMA_VERSION)
+    missing = [a for a in REQUIRED_ATTRS if a not in attrs]
+    if missing:
+        raise ValueError(f"episode.attrs lacks {missing}")
+    with atomic_path(path) as partial, h5py.File(partial, "w") as f:
+        for group, state in (("observations", episode.follower), ("leader", episode.leader)):
+            for i, key in enumerate(_ARM_KEYS):
+                f[f"{group}/{key}"] = state[:, i * NUM_JOINTS : (i + 1) * NUM_JOINTS]
+        f["action"] = episode.action
+        for name in CAMERA_NAMES:
+            frames = np.asarray(episode.images[name])
+            if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[0] != length or frames.shape[3] != 3:
+                raise ValueError(
+                    f"images[{name!r}] must be ({length}, H, W, 3) uint8, got {frames.shape} {frames.dtype}"
+                )
+            # One chunk per frame: a training sample reads single frames.
+            f.create_dataset(f"observations/images/{name}", data=frames, chunks=(1, *frames.shape[1:]))
+        for key, value in attrs.items():
+            f.attrs[key] = value
+    return path
+
+
+def synthetic_episode(
+    seed: int,
+    length: int = 200,
+    image_size: tuple[int, int] = (48, 64),
+    *,
+    record_rate_hz: float = 100.0,
+) -> Episode:
+    """A smooth, learnable stand-in for a recorded demonstration (tests and notebooks, before real data).
+
+    The leader follows a sum of sinusoids whose amplitude, frequency and phase come from ``seed``;
+    the follower lags it by 20 ms; the force channel is a smooth grasp-like pulse on the gripper,
+    opposite on the two arms. Each camera shows a bright square whose position follows the arm
+    (overhead: waist and shoulder; gripper: elbow and gripper angle).
+    """
+    rng = np.random.default_rng(seed)
+    height, width = image_size
+    t = np.arange(length) / record_rate_hz
+    amplitude = rng.uniform(0.2, 0.6, NUM_JOINTS)
+    frequency = rng.uniform(0.2, 0.6, NUM_JOINTS)
+    phase = rng.uniform(0, 2 * np.pi, NUM_JOINTS)
+    offset = rng.uniform(-0.3, 0.3, NUM_JOINTS)
+    pulse_centre = rng.uniform(0.3, 0.7) * t[-1]
+
+    def arm(time: np.ndarray, sign: float) -> np.ndarray:
+        arg = 2 * np.pi * frequency * time[:, None] + phase
+        theta = offset + amplitude * np.sin(arg)
+        omega = amplitude * 2 * np.pi * frequency * np.cos(arg)
+        tau = np.zeros_like(theta)
+        tau[:, :4] = 0.05 * np.sin(arg[:, :4])
+        tau[:, 4] = 0.3 * np.exp(-(((time - pulse_centre) / (0.15 * t[-1] + 1e-9)) ** 2))
+        return np.concatenate([theta, omega, sign * tau], axis=1)
+
+    leader = arm(t, 1.0)
+    follower = arm(t - 0.02, -1.0)
+    images = {}
+    for name, (jx, jy) in zip(CAMERA_NAMES, ((2, 4), (0, 1)), strict=True):
+        frames = np.zeros((length, height, width, 3), dtype=np.uint8)
+        frames[..., :] = (30, 60, 90) if name == "gripper" else (80, 50, 20)
+        side = max(2, min(height, width) // 4)
+        x = ((np.tanh(follower[:, jx]) + 1) / 2 * (width - side)).astype(int)
+        y = ((np.tanh(follower[:, jy]) + 1) / 2 * (height - side)).astype(int)
+        for i in range(length):
+            frames[i, y[i] : y[i] + side, x[i] : x[i] + side] = (250, 220, 40)
+        images[name] = frames
+    attrs = {
+        "schema_version": SCHEMA_VERSION,
+        "task": "synthetic",
+        "object": "none",
+        "seed": seed,
+        "control_rate_hz": 1000.0,
+        "record_rate_hz": record_rate_hz,
+        "success_synthetic": True,
+    }
+    return Episode(follower=follower, action=leader.copy(), leader=leader, images=images, attrs=attrs)
+
+
+def write_synthetic_episodes(
+    directory: str | Path, count: int, *, length: int = 200, image_size: tuple[int, int] = (48, 64), seed: int = 0
+) -> list[Path]:
+    """Writes ``count`` synthetic episodes ``episode_000.hdf5`` ... into ``directory``."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    return [
+        write_episode(directory / f"episode_{i:03d}{EPISODE_SUFFIX}", synthetic_episode(seed + i, length, image_size))
+        for i in range(count)
+    ]

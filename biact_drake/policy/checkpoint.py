@@ -1,0 +1,114 @@
+"""Policy checkpoints: one ``.pt`` file with weights, config, normalisation statistics and provenance.
+
+Everything in it is a tensor, a dict, a list, a string or a number, so it loads with
+``torch.load(weights_only=True)``: no pickled classes, no side files.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import subprocess
+from pathlib import Path
+
+import torch
+
+from biact_drake.atomic import atomic_path
+from biact_drake.policy.config import PolicyConfig, PolicyConfigError
+from biact_drake.policy.normalization import NormStats
+
+CHECKPOINT_FORMAT = "biact-drake-act"
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A file is not a policy checkpoint, or not the policy the caller expects."""
+
+
+@dc.dataclass
+class Checkpoint:
+    config: PolicyConfig
+    stats: NormStats
+    model: dict[str, torch.Tensor]
+    step: int
+    git_revision: str
+    # Optimiser state and the training loop's own state (RNG states, history, split); None in exports.
+    optimizer: dict | None = None
+    training: dict | None = None
+
+
+def git_revision() -> str:
+    """The source tree's ``git rev-parse HEAD``, or "unknown" outside a git checkout."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+
+
+def save_checkpoint(path: str | Path, checkpoint: Checkpoint) -> Path:
+    """Writes atomically (a temporary name, then renamed), so a crash never leaves half a checkpoint."""
+    path = Path(path)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "config": checkpoint.config.to_dict(),
+        "stats": checkpoint.stats.to_dict(),
+        "model": checkpoint.model,
+        "step": int(checkpoint.step),
+        "git_revision": checkpoint.git_revision,
+        "optimizer": checkpoint.optimizer,
+        "training": checkpoint.training,
+    }
+    with atomic_path(path) as partial:
+        torch.save(payload, partial)
+    return path
+
+
+def load_checkpoint(
+    path: str | Path,
+    *,
+    use_force: bool | None = None,
+    image_size: tuple[int, int] | None = None,
+    map_location: str | torch.device = "cpu",
+) -> Checkpoint:
+    """Reads a checkpoint; ``use_force`` / ``image_size`` (height, width), when given, must match it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # a truncated zip, a foreign pickle, or a file torch cannot read at all
+        raise CheckpointError(f"{path} is not a readable policy checkpoint ({type(e).__name__}: {e})") from e
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a biact-drake policy checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{path} has checkpoint version {payload.get('version')}; this code reads {CHECKPOINT_VERSION}"
+        )
+    try:
+        config = PolicyConfig.from_dict(payload["config"])
+    except (PolicyConfigError, TypeError) as e:
+        raise CheckpointError(f"{path} holds an invalid policy config: {e}") from e
+    if use_force is not None and use_force != config.use_force:
+        have = f"{config.variant} ({config.state_dim}-d state and action)"
+        want = "Bi-ACT (with force, 15-d)" if use_force else "w/o force (10-d)"
+        raise CheckpointError(f"{path} is a {have} policy, but the caller expects {want}")
+    if image_size is not None and tuple(image_size) != config.image_size:
+        raise CheckpointError(
+            f"{path} was trained on {config.image_height}×{config.image_width} images, "
+            f"but the caller expects {image_size[0]}×{image_size[1]}"
+        )
+    stats = NormStats.from_dict(payload["stats"])
+    if stats.dim != config.state_dim:
+        raise CheckpointError(f"{path}: its statistics are {stats.dim}-d but its config is {config.state_dim}-d")
+    return Checkpoint(
+        config=config,
+        stats=stats,
+        model=payload["model"],
+        step=payload["step"],
+        git_revision=payload["git_revision"],
+        optimizer=payload.get("optimizer"),
+        training=payload.get("training"),
+    )

@@ -1,0 +1,86 @@
+"""Command-line entry points of the policy: ``biact-drake train`` and ``biact-drake bench policy``.
+
+``biact_drake.cli.main`` wires them in::
+
+    add_train_parser(subparsers)            # subparsers = parser.add_subparsers(dest="command")
+    add_bench_policy_parser(bench_sub)      # bench_sub = bench_parser.add_subparsers(dest="bench")
+    args = parser.parse_args(); args.func(args)
+
+Both functions return a process exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from biact_drake.policy.config import SHIPPED_CONFIGS, load_policy_config
+
+
+def add_train_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "train",
+        help="train a Bi-ACT policy on episode files",
+        description="Train ACT (with force unless the config says use_force: false) on a directory of episode files; "
+        "writes last.pt, best.pt and loss.png to --out.",
+    )
+    parser.add_argument("--data", required=True, help="directory of episode files (*.hdf5)")
+    parser.add_argument("--config", default="cpu", help=f"{' | '.join(SHIPPED_CONFIGS)} | a YAML file (default: cpu)")
+    parser.add_argument("--out", required=True, help="run directory for checkpoints and the loss curve")
+    parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    parser.add_argument("--steps", type=int, default=None, help="override the config's total step count")
+    parser.add_argument("--device", default="auto", help="auto (CUDA if available) | cpu | cuda | cuda:N")
+    parser.set_defaults(func=run_train)
+    return parser
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from biact_drake.policy.train import train  # torch is imported only when a policy command runs
+
+    config = load_policy_config(args.config)
+    if args.steps is not None:
+        config.steps = args.steps
+        config.validate()
+    result = train(args.data, config, args.out, resume=args.resume, device=args.device)
+    print(f"trained to step {result.step}; best validation loss {result.best_val_loss:.4f}")
+    print(f"checkpoints: {result.last} {result.best}; loss curve: {result.out_dir / 'loss.png'}")
+    return 0
+
+
+def add_bench_policy_parser(bench_subparsers) -> argparse.ArgumentParser:
+    parser = bench_subparsers.add_parser(
+        "policy",
+        help="time a policy query (batch 1) and a training step (batch 8)",
+        description="Milliseconds per policy query (batch 1) and per training step (batch 8), with random weights.",
+    )
+    parser.add_argument("--config", default="cpu", help=f"{' | '.join(SHIPPED_CONFIGS)} | a YAML file (default: cpu)")
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: 2)")
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | auto (default: cpu)")
+    parser.add_argument("--budget", type=float, default=20.0, help="seconds at most per measurement (default: 20)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.set_defaults(func=run_bench_policy)
+    return parser
+
+
+def run_bench_policy(args: argparse.Namespace) -> int:
+    from biact_drake.policy.bench import bench_policy
+
+    config = load_policy_config(args.config)
+    result = bench_policy(config, threads=args.threads, device=args.device, budget_s=args.budget)
+    result["config"] = str(args.config)
+    if args.json:
+        json.dump(result, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(
+            f"policy {args.config}: {result['variant']}, {result['image_size'][0]}×{result['image_size'][1]}, "
+            f"hidden {result['hidden_dim']}, {result['parameters_m']} M parameters, {result['device_name']}, "
+            f"{result['threads']} threads"
+        )
+        print(f"query_ms {result['query_ms']:.2f}  (batch 1, median of {result['query_repeats']})")
+        print(
+            f"train_step_ms {result['train_step_ms']:.1f}  (batch {result['train_batch']}, "
+            f"median of {result['train_step_repeats']})"
+        )
+    return 0

@@ -1,0 +1,205 @@
+"""The Bi-ACT policy's configuration: network sizes, variant, images, and training.
+
+Two configs ship in ``biact_drake/configs``: ``paper`` (the Bi-ACT paper's sizes: 360×640 images,
+hidden 512, ffn 3200, k = 100) and ``cpu`` (small enough to train on 2 CPU cores in under an hour).
+A YAML file states only what differs from the defaults below; unknown keys are rejected.
+"""
+
+# No `from __future__ import annotations`: yaml_load_typed reads the field types at run time.
+import dataclasses as dc
+import math
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_load_typed
+
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS
+from biact_drake.episodes import CAMERA_NAMES
+
+SHIPPED_CONFIGS = ("paper", "cpu")
+_CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+BACKBONE_NORMS = ("group", "frozen_batchnorm")
+
+
+class PolicyConfigError(ValueError):
+    """A policy configuration value is out of range or inconsistent."""
+
+
+@dc.dataclass
+class PolicyConfig:
+    """ACT (Zhao et al. 2023) with force (Bi-ACT); every field has a documented default."""
+
+    # --- Variant and inputs ---
+    # Bi-ACT: state in and action out are [θ, ω, τ] (15-d). False: the "w/o force" variant, [θ, ω] (10-d).
+    use_force: bool = True
+    # Camera streams the policy sees, in this order (episode /observations/images/<camera>).
+    cameras: list[str] = dc.field(default_factory=lambda: list(CAMERA_NAMES))
+    # Every image is resized to image_height × image_width (pixels) before the backbone.
+    image_height: int = 360
+    image_width: int = 640
+    # k: the length of a predicted action chunk, in record steps (100 Hz: k = 100 is one second).
+    chunk_size: int = 100
+
+    # --- Network ---
+    # Transformer width and feed-forward width.
+    hidden_dim: int = 512
+    ffn_dim: int = 3200
+    num_heads: int = 8
+    # Layers of the observation encoder, of the action decoder, and of the CVAE's posterior encoder.
+    # ACT's code configures 7 decoder layers but reads only the first one's output; here the count is real.
+    encoder_layers: int = 4
+    decoder_layers: int = 1
+    vae_encoder_layers: int = 4
+    # The CVAE latent z; z = 0 at inference.
+    latent_dim: int = 32
+    dropout: float = 0.1
+    # ResNet-18-style backbone shared by the cameras: channels (w, 2w, 4w, 8w) for base width w
+    # (64 is torchvision's resnet18).
+    backbone_width: int = 64
+    # "group": GroupNorm, trainable, for training from scratch. "frozen_batchnorm": ACT's frozen
+    # BatchNorm, meaningful only with ImageNet weights.
+    backbone_norm: str = "group"
+    # Optional local file with torchvision-format resnet18 weights (a state_dict); never downloaded.
+    # Needs backbone_width 64 and backbone_norm "frozen_batchnorm".
+    backbone_weights: str | None = None
+
+    # --- Normalisation and augmentation ---
+    # Floor on the per-dimension std used to normalise state and action (physical units).
+    std_floor: float = 0.01
+    # Random image shift as a fraction of the image size (0 disables), and brightness jitter
+    # (multiplicative, ±augment_brightness; 0 disables). Applied to training batches only.
+    augment_shift: float = 0.0
+    augment_brightness: float = 0.0
+
+    # --- Training ---
+    # Loss = L1 over valid chunk elements + kl_weight · KL(q(z | state, actions) ‖ N(0, I)).
+    kl_weight: float = 10.0
+    # AdamW learning rate of everything but the backbone, and of the backbone.
+    lr: float = 1e-5
+    backbone_lr: float = 1e-5
+    weight_decay: float = 1e-4
+    # Gradient-norm clip (0 disables).
+    grad_clip_norm: float = 0.0
+    batch_size: int = 8
+    # Optimiser steps in total (a resumed run continues up to this count).
+    steps: int = 20000
+    seed: int = 0
+    # Fraction of episodes held out for validation (at least one when there are two or more).
+    val_fraction: float = 0.1
+    # Validate and write checkpoints every val_every steps, over val_batches fixed batches.
+    val_every: int = 500
+    val_batches: int = 4
+
+    def __post_init__(self):
+        self.validate()
+
+    @property
+    def state_dim(self) -> int:
+        """Size of the follower state in and of each leader action out: 15 with force, 10 without."""
+        return ARM_STATE_SIZE if self.use_force else 2 * NUM_JOINTS
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return (self.image_height, self.image_width)
+
+    @property
+    def variant(self) -> str:
+        return "Bi-ACT (with force)" if self.use_force else "w/o force"
+
+    def validate(self) -> None:
+        def positive_int(name: str):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise PolicyConfigError(f"policy.{name} must be a positive integer, got {value!r}")
+
+        def number(name: str, low: float, high: float = math.inf, *, low_open: bool = False):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+                raise PolicyConfigError(f"policy.{name} must be a finite number, got {value!r}")
+            if value < low or (low_open and value == low) or value > high:
+                raise PolicyConfigError(f"policy.{name} = {value} is outside {'(' if low_open else '['}{low}, {high}]")
+
+        for name in ("image_height", "image_width", "chunk_size", "hidden_dim", "ffn_dim", "num_heads"):
+            positive_int(name)
+        for name in ("encoder_layers", "decoder_layers", "vae_encoder_layers", "latent_dim", "backbone_width"):
+            positive_int(name)
+        for name in ("batch_size", "steps", "val_every", "val_batches"):
+            positive_int(name)
+        if not isinstance(self.seed, int):
+            raise PolicyConfigError(f"policy.seed must be an integer, got {self.seed!r}")
+        if not isinstance(self.use_force, bool):
+            raise PolicyConfigError(f"policy.use_force must be true or false, got {self.use_force!r}")
+        if self.hidden_dim % self.num_heads:
+            raise PolicyConfigError(
+                f"policy.hidden_dim ({self.hidden_dim}) must be divisible by num_heads ({self.num_heads})"
+            )
+        if self.hidden_dim % 2:
+            raise PolicyConfigError(
+                f"policy.hidden_dim must be even for the sinusoidal embedding, got {self.hidden_dim}"
+            )
+        # The backbone downsamples by 32; smaller images leave no feature map.
+        if self.image_height < 32 or self.image_width < 32:
+            raise PolicyConfigError(
+                f"policy image size must be at least 32×32, got {self.image_height}×{self.image_width}"
+            )
+        if not self.cameras or len(set(self.cameras)) != len(self.cameras):
+            raise PolicyConfigError(f"policy.cameras must be a non-empty list of distinct names, got {self.cameras}")
+        unknown = [c for c in self.cameras if c not in CAMERA_NAMES]
+        if unknown:
+            raise PolicyConfigError(f"policy.cameras {unknown} are not among the recorded cameras {CAMERA_NAMES}")
+        if self.backbone_norm not in BACKBONE_NORMS:
+            raise PolicyConfigError(f"policy.backbone_norm must be one of {BACKBONE_NORMS}, got {self.backbone_norm!r}")
+        if self.backbone_norm == "frozen_batchnorm" and self.backbone_weights is None:
+            raise PolicyConfigError(
+                "policy.backbone_norm 'frozen_batchnorm' needs backbone_weights (ImageNet statistics); "
+                "a frozen, untrained BatchNorm would leave the backbone unnormalised: use 'group'"
+            )
+        if self.backbone_weights is not None and self.backbone_norm != "frozen_batchnorm":
+            raise PolicyConfigError(
+                "policy.backbone_weights (ImageNet BatchNorm statistics) need backbone_norm 'frozen_batchnorm'"
+            )
+        if self.backbone_weights is not None and self.backbone_width != 64:
+            raise PolicyConfigError(
+                f"policy.backbone_weights are resnet18 weights and need backbone_width 64, got {self.backbone_width}"
+            )
+        number("dropout", 0.0, 1.0)
+        number("std_floor", 0.0, low_open=True)
+        number("augment_shift", 0.0, 0.5)
+        number("augment_brightness", 0.0, 1.0)
+        number("kl_weight", 0.0)
+        number("lr", 0.0, low_open=True)
+        number("backbone_lr", 0.0)
+        number("weight_decay", 0.0)
+        number("grad_clip_norm", 0.0)
+        number("val_fraction", 0.0, 0.9)
+
+    def to_dict(self) -> dict:
+        return dc.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PolicyConfig":
+        unknown = set(data) - {f.name for f in dc.fields(cls)}
+        if unknown:
+            raise PolicyConfigError(f"unknown policy config keys {sorted(unknown)}")
+        return cls(**data)
+
+
+def load_policy_config(name_or_path: str | Path | None = None, *, data: str | None = None) -> PolicyConfig:
+    """A shipped config by name (``"paper"``, ``"cpu"``), a YAML file, or YAML text (``data=``).
+
+    With neither, the dataclass defaults.
+    """
+    if data is None and name_or_path is not None:
+        path = (
+            _CONFIG_DIR / f"policy_{name_or_path}.yaml" if str(name_or_path) in SHIPPED_CONFIGS else Path(name_or_path)
+        )
+        if not path.is_file():
+            raise FileNotFoundError(f"no policy config {name_or_path!r}: neither one of {SHIPPED_CONFIGS} nor a file")
+        data = path.read_text()
+    if data is None:
+        return PolicyConfig()
+    try:
+        config = yaml_load_typed(schema=PolicyConfig, data=data)
+    except RuntimeError as e:  # unknown keys
+        raise PolicyConfigError(str(e)) from e
+    config.validate()  # the loader assigns fields after __init__
+    return config

@@ -1,0 +1,117 @@
+"""What the 100 Hz policy LeafSystem calls: a loaded policy and ACT's temporal ensembler."""
+
+from __future__ import annotations
+
+import collections
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from biact_drake.config import ARM_STATE_SIZE
+from biact_drake.policy.act import ACT
+from biact_drake.policy.checkpoint import load_checkpoint
+from biact_drake.policy.config import PolicyConfig
+from biact_drake.policy.dataset import images_to_tensor
+from biact_drake.policy.normalization import NormStats
+
+
+class ActPolicy:
+    """A trained ACT: follower state + camera images -> the next k leader commands, physical units.
+
+    ``predict`` takes the follower's 15-vector [θ, ω, τ] (the w/o-force variant ignores τ; a 10-vector
+    [θ, ω] is accepted too) and one (H, W, 3) uint8 RGB frame per camera of the config (any size:
+    resized like the training images), and returns a (k, D) array of leader [θ, ω(, τ)] with z = 0.
+    """
+
+    def __init__(self, model: ACT, stats: NormStats, device: str | torch.device = "cpu"):
+        self.config: PolicyConfig = model.config
+        self.stats = stats
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        if self.device.type == "cpu":
+            # oneDNN's convolutions are ≈ 10 % faster on channels-last tensors (measured at the cpu config).
+            self.model.backbone.to(memory_format=torch.channels_last)
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        *,
+        use_force: bool | None = None,
+        image_size: tuple[int, int] | None = None,
+        device: str | torch.device = "cpu",
+    ) -> ActPolicy:
+        """Loads a checkpoint; ``use_force``/``image_size`` (height, width), if given, must match it."""
+        checkpoint = load_checkpoint(path, use_force=use_force, image_size=image_size, map_location=device)
+        # The checkpoint holds the trained backbone: no ImageNet file is read.
+        model = ACT(checkpoint.config, load_backbone_weights=False)
+        model.load_state_dict(checkpoint.model)
+        return cls(model, checkpoint.stats, device)
+
+    @property
+    def chunk_size(self) -> int:
+        return self.config.chunk_size
+
+    @property
+    def action_dim(self) -> int:
+        return self.config.state_dim
+
+    def predict(self, follower_state: np.ndarray, images: Mapping[str, np.ndarray]) -> np.ndarray:
+        """(15,) or (D,) follower state, {camera: (H, W, 3) uint8} -> (k, D) leader chunk."""
+        d = self.config.state_dim
+        state = np.asarray(follower_state, dtype=np.float64).reshape(-1)
+        if state.shape[0] == ARM_STATE_SIZE:
+            state = state[:d]
+        elif state.shape[0] != d:
+            raise ValueError(f"follower_state must have {ARM_STATE_SIZE} (or {d}) entries, got {state.shape[0]}")
+        missing = [c for c in self.config.cameras if c not in images]
+        if missing:
+            raise ValueError(f"predict needs images from cameras {self.config.cameras}; missing {missing}")
+        frames = images_to_tensor([images[c] for c in self.config.cameras], self.config)
+        state_t = torch.as_tensor(self.stats.normalize_state(state), dtype=torch.float32, device=self.device)
+        image_t = frames.to(self.device).float().div_(255.0)
+        with torch.inference_mode():
+            chunk, _, _ = self.model(state_t[None], image_t[None])
+        return self.stats.unnormalize_action(chunk[0].double().cpu().numpy())
+
+
+class TemporalEnsembler:
+    """ACT's temporal ensembling: every step, average what all still-valid chunks say about that step.
+
+    A chunk predicted at step s covers steps s .. s+k-1. At step t the candidates are the chunks
+    still covering t, oldest first, weighted w_i = exp(−m·i) with i = 0 for the oldest, normalised
+    to sum to 1 (Zhao et al. 2023, m = 0.01: older predictions weigh slightly more). Call
+    :meth:`step` once per control step, with the chunk predicted at that step or None when the
+    policy was not queried.
+    """
+
+    def __init__(self, chunk_size: int, m: float = 0.01):
+        if chunk_size <= 0:
+            raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+        if not math.isfinite(m) or m < 0:
+            raise ValueError(f"the ensembling rate m must be >= 0, got {m}")
+        self.chunk_size = chunk_size
+        self.m = m
+        # (chunk, age in steps) oldest first.
+        self._chunks: collections.deque[tuple[np.ndarray, int]] = collections.deque()
+
+    def reset(self) -> None:
+        self._chunks.clear()
+
+    def step(self, chunk: np.ndarray | None = None) -> np.ndarray:
+        """Adds this step's chunk (k, D) if any; returns the ensembled action (D,) for this step."""
+        if chunk is not None:
+            chunk = np.asarray(chunk, dtype=np.float64)
+            if chunk.ndim != 2 or chunk.shape[0] != self.chunk_size:
+                raise ValueError(f"a chunk must be ({self.chunk_size}, D), got {chunk.shape}")
+            self._chunks.append((chunk, 0))
+        if not self._chunks:
+            raise RuntimeError("no chunk covers this step: pass a chunk to the first step() and at least every k steps")
+        actions = np.stack([c[age] for c, age in self._chunks])  # oldest first
+        weights = np.exp(-self.m * np.arange(len(actions)))
+        action = weights @ actions / weights.sum()
+        self._chunks = collections.deque((c, age + 1) for c, age in self._chunks if age + 1 < self.chunk_size)
+        return action

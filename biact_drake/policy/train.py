@@ -1,0 +1,278 @@
+"""Training: episode files -> checkpoints (``last.pt``, ``best.pt``) and a loss curve (``loss.png``).
+
+A run is deterministic from ``config.seed``: every random draw (sample indices, augmentation, the
+CVAE's ε, dropout) comes from seeded generators whose states are checkpointed, so a resumed run
+continues exactly where an uninterrupted one would be.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses as dc
+import math
+import os
+import random
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from biact_drake.episodes import list_episodes
+from biact_drake.policy.act import ACT, chunk_loss
+from biact_drake.policy.checkpoint import Checkpoint, git_revision, load_checkpoint, save_checkpoint
+from biact_drake.policy.config import PolicyConfig
+from biact_drake.policy.dataset import EpisodeDataset, augment_images, collate, split_episodes
+from biact_drake.policy.normalization import NormStats
+
+LAST = "last.pt"
+BEST = "best.pt"
+LOSS_PNG = "loss.png"
+
+
+@dc.dataclass
+class TrainResult:
+    out_dir: Path
+    last: Path
+    best: Path
+    step: int
+    # Per-step training losses and (step, loss) validation points.
+    train_loss: list[float]
+    val_loss: list[tuple[int, float]]
+
+    @property
+    def best_val_loss(self) -> float:
+        return min((v for _, v in self.val_loss), default=math.nan)
+
+
+def pick_device(device: str | None = None) -> torch.device:
+    """``None``/"auto": CUDA when available, else CPU."""
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+@contextlib.contextmanager
+def deterministic(seed: int):
+    """Seeds python, numpy and torch, and turns on deterministic algorithms for the duration."""
+    previous = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    # cuBLAS needs this set before its first use to be deterministic; harmless on CPU.
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous[0], warn_only=previous[1])
+
+
+def make_optimizer(model: ACT, config: PolicyConfig) -> torch.optim.AdamW:
+    """AdamW with the backbone in its own group at ``backbone_lr`` (frozen when 0)."""
+    groups = [{"params": model.other_parameters(), "lr": config.lr}]
+    if config.backbone_lr > 0:
+        groups.append({"params": model.backbone_parameters(), "lr": config.backbone_lr})
+    else:
+        for p in model.backbone_parameters():
+            p.requires_grad_(False)
+    return torch.optim.AdamW(groups, weight_decay=config.weight_decay)
+
+
+def train_step(
+    model: ACT, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor], config: PolicyConfig
+) -> dict:
+    """One optimiser step on a collated batch; returns the loss and its parts (floats)."""
+    model.train()
+    predicted, mu, logvar = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
+    loss, parts = chunk_loss(predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if config.grad_clip_norm > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
+    optimizer.step()
+    return parts
+
+
+@torch.no_grad()
+def evaluate(model: ACT, dataset: EpisodeDataset, indices: list[list[int]], config: PolicyConfig, device) -> float:
+    """Mean validation loss over fixed batches; eval mode (no dropout, z = posterior mean)."""
+    model.eval()
+    losses = []
+    for batch_indices in indices:
+        batch = collate([dataset[i] for i in batch_indices], device)
+        predicted, mu, logvar = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
+        losses.append(chunk_loss(predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight)[1]["loss"])
+    return float(np.mean(losses))
+
+
+def _same_except_steps(a: PolicyConfig, b: PolicyConfig) -> list[str]:
+    return [f.name for f in dc.fields(PolicyConfig) if f.name != "steps" and getattr(a, f.name) != getattr(b, f.name)]
+
+
+def train(
+    data_dir: str | Path,
+    config: PolicyConfig,
+    out_dir: str | Path,
+    *,
+    resume: bool = False,
+    device: str | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> TrainResult:
+    """Trains ACT on the episode files in ``data_dir``, writing checkpoints and ``loss.png`` to ``out_dir``.
+
+    ``resume`` continues from ``out_dir/last.pt`` up to ``config.steps``; the config must otherwise
+    equal the checkpoint's, and the run uses the checkpoint's episode split and statistics. With
+    no validation episodes (one episode, or ``val_fraction`` 0) the fixed validation batches are
+    drawn from the training episodes, so ``best.pt`` then tracks the training fit.
+    """
+    config.validate()
+    out_dir = Path(out_dir)
+    data_dir = Path(data_dir)
+    device = pick_device(device)
+    last_path, best_path = out_dir / LAST, out_dir / BEST
+    previous = None
+    if resume:
+        if not last_path.is_file():
+            raise FileNotFoundError(f"cannot resume: {last_path} does not exist")
+        previous = load_checkpoint(last_path, map_location=device)
+        differ = _same_except_steps(previous.config, config)
+        if differ:
+            raise ValueError(
+                f"cannot resume {last_path} with a different config (fields {differ}); only steps may change"
+            )
+        if previous.training is None:
+            raise ValueError(f"{last_path} carries no training state to resume from")
+        train_paths = [data_dir / n for n in previous.training["train_episodes"]]
+        val_paths = [data_dir / n for n in previous.training["val_episodes"]]
+        missing = [p.name for p in train_paths + val_paths if not p.is_file()]
+        if missing:
+            raise FileNotFoundError(f"cannot resume: episodes {missing[:5]} of the original run are not in {data_dir}")
+        stats = previous.stats
+    else:
+        if last_path.exists():
+            raise FileExistsError(f"{last_path} exists: pass resume=True (--resume) or choose another output directory")
+        paths = list_episodes(data_dir)
+        if not paths:
+            raise FileNotFoundError(f"no episode files (*.hdf5) in {data_dir}")
+        train_paths, val_paths = split_episodes(paths, config.val_fraction, config.seed)
+        stats = None
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    with deterministic(config.seed):
+        train_set = EpisodeDataset(train_paths, config, stats)
+        stats: NormStats = train_set.stats
+        val_set = EpisodeDataset(val_paths, config, stats) if val_paths else None
+        model = ACT(config).to(device)
+        optimizer = make_optimizer(model, config)
+        sampler = torch.Generator().manual_seed(config.seed)
+        val_source = val_set if val_set is not None else train_set
+        fixed = torch.Generator().manual_seed(config.seed + 1)
+        val_indices = torch.randint(len(val_source), (config.val_batches, config.batch_size), generator=fixed).tolist()
+        history = {"train_loss": [], "train_l1": [], "train_kl": [], "val_step": [], "val_loss": []}
+        step, best = 0, math.inf
+        if previous is not None:
+            model.load_state_dict(previous.model)
+            optimizer.load_state_dict(previous.optimizer)
+            state = previous.training
+            sampler.set_state(state["sampler_rng"])
+            torch.set_rng_state(state["torch_rng"])
+            if device.type == "cuda" and state.get("cuda_rng") is not None:
+                torch.cuda.set_rng_state(state["cuda_rng"], device)
+            history = {key: list(value) for key, value in state["history"].items()}
+            step, best = previous.step, state["best_val_loss"]
+        split = {"train_episodes": [p.name for p in train_paths], "val_episodes": [p.name for p in val_paths]}
+        log(
+            f"training {config.variant} ACT on {len(train_paths)} episodes ({len(train_set)} samples), "
+            f"validating on {len(val_paths)}; {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters; "
+            f"{device}; steps {step} -> {config.steps}"
+        )
+
+        def checkpoint() -> Checkpoint:
+            training = {
+                **split,
+                "sampler_rng": sampler.get_state(),
+                "torch_rng": torch.get_rng_state(),
+                "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+                "history": history,
+                "best_val_loss": best,
+            }
+            return Checkpoint(
+                config=config,
+                stats=stats,
+                model=model.state_dict(),
+                step=step,
+                git_revision=git_revision(),
+                optimizer=optimizer.state_dict(),
+                training=training,
+            )
+
+        bar = tqdm(total=config.steps, initial=step, disable=not progress, desc="train", dynamic_ncols=True)
+        try:
+            while step < config.steps:
+                indices = torch.randint(len(train_set), (config.batch_size,), generator=sampler).tolist()
+                batch = collate([train_set[i] for i in indices], device)
+                batch["images"] = augment_images(batch["images"], config, sampler)
+                parts = train_step(model, optimizer, batch, config)
+                step += 1
+                history["train_loss"].append(parts["loss"])
+                history["train_l1"].append(parts["l1"])
+                history["train_kl"].append(parts["kl"])
+                bar.update(1)
+                bar.set_postfix(loss=f"{parts['loss']:.4f}")
+                if step % config.val_every == 0 or step == config.steps:
+                    val = evaluate(model, val_source, val_indices, config, device)
+                    history["val_step"].append(step)
+                    history["val_loss"].append(val)
+                    improved = val < best
+                    best = min(best, val)
+                    ckpt = checkpoint()
+                    save_checkpoint(last_path, ckpt)
+                    if improved:
+                        save_checkpoint(best_path, ckpt)
+                    bar.write(f"step {step}: train {parts['loss']:.4f}, val {val:.4f}{' (best)' if improved else ''}")
+        finally:
+            bar.close()
+            train_set.close()
+            if val_set is not None:
+                val_set.close()
+    save_loss_curve(history, out_dir / LOSS_PNG, title=f"{config.variant} ACT")
+    return TrainResult(
+        out_dir=out_dir,
+        last=last_path,
+        best=best_path,
+        step=step,
+        train_loss=list(history["train_loss"]),
+        val_loss=list(zip(history["val_step"], history["val_loss"], strict=True)),
+    )
+
+
+def loss_figure(history: dict, title: str = "ACT"):
+    """A matplotlib Figure of the training loss (raw and smoothed) and the validation loss, log scale."""
+    from matplotlib.figure import Figure  # the object API: no pyplot, no global backend switch
+
+    fig = Figure(figsize=(7, 4), layout="constrained")
+    ax = fig.add_subplot()
+    loss = np.asarray(history["train_loss"], dtype=float)
+    steps = np.arange(1, len(loss) + 1)
+    if len(loss):
+        ax.plot(steps, loss, color="tab:blue", alpha=0.25, linewidth=0.8)
+        window = max(1, len(loss) // 50)
+        smooth = np.convolve(loss, np.ones(window) / window, mode="valid")
+        ax.plot(steps[window - 1 :], smooth, color="tab:blue", label="train (L1 + β·KL)")
+    if history["val_step"]:
+        ax.plot(history["val_step"], history["val_loss"], "o-", color="tab:orange", label="validation")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    return fig
+
+
+def save_loss_curve(history: dict, path: str | Path, title: str = "ACT") -> Path:
+    loss_figure(history, title).savefig(path, dpi=100)  # Figure.savefig renders with Agg
+    return Path(path)

@@ -1,0 +1,172 @@
+"""Episode files, the training dataset, normalisation and augmentation."""
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from policy_support import EPISODE_LENGTH, IMAGE_SIZE, make_episodes, tiny_config
+
+from biact_drake.config import ARM_STATE_SIZE
+from biact_drake.episodes import (
+    SCHEMA_VERSION,
+    EpisodeFormatError,
+    list_episodes,
+    read_episode,
+    synthetic_episode,
+    write_episode,
+)
+from biact_drake.policy.dataset import EpisodeDataset, augment_images, collate, resize_image, split_episodes
+from biact_drake.policy.normalization import NormStats
+
+pytestmark = pytest.mark.usefixtures("torch_single_thread")
+
+
+@pytest.fixture(scope="module")
+def episodes(tmp_path_factory):
+    return make_episodes(tmp_path_factory.mktemp("episodes"), count=3)
+
+
+def test_episode_round_trip(tmp_path):
+    episode = synthetic_episode(seed=7, length=20, image_size=(24, 32))
+    path = write_episode(tmp_path / "e.hdf5", episode)
+    assert list_episodes(tmp_path) == [path]
+    back = read_episode(path)
+    np.testing.assert_allclose(back.follower, episode.follower)
+    np.testing.assert_allclose(back.action, episode.action)
+    np.testing.assert_allclose(back.leader, episode.leader)
+    for camera, frames in episode.images.items():
+        np.testing.assert_array_equal(back.images[camera], frames)
+    assert back.attrs["schema_version"] == SCHEMA_VERSION and back.attrs["task"] == "synthetic"
+    with h5py.File(path) as f:
+        assert f["observations/qpos"].shape == (20, 5) and f["action"].shape == (20, ARM_STATE_SIZE)
+    assert read_episode(path, images=False).images == {}
+
+
+def test_an_interrupted_write_leaves_no_episode(tmp_path):
+    episode = synthetic_episode(seed=1, length=10, image_size=(24, 32))
+    episode.images["gripper"] = episode.images["gripper"].astype(np.float32)  # fails mid-write
+    with pytest.raises(ValueError, match="uint8"):
+        write_episode(tmp_path / "e.hdf5", episode)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_foreign_truncated_and_wrong_version_files_are_refused(tmp_path):
+    text = tmp_path / "notes.hdf5"
+    text.write_text("not an episode")
+    with pytest.raises(EpisodeFormatError, match="not a readable HDF5"):
+        read_episode(text)
+
+    good = write_episode(tmp_path / "good.hdf5", synthetic_episode(seed=2, length=30, image_size=(24, 32)))
+    truncated = tmp_path / "truncated.hdf5"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(EpisodeFormatError):
+        read_episode(truncated)
+
+    with h5py.File(tmp_path / "foreign.hdf5", "w") as f:
+        f["data"] = np.zeros(3)
+    with pytest.raises(EpisodeFormatError, match="schema_version"):
+        read_episode(tmp_path / "foreign.hdf5")
+
+    future = tmp_path / "future.hdf5"
+    future.write_bytes(good.read_bytes())
+    with h5py.File(future, "a") as f:
+        f.attrs["schema_version"] = SCHEMA_VERSION + 1
+    with pytest.raises(EpisodeFormatError, match="version 2"):
+        read_episode(future)
+
+    missing = tmp_path / "missing.hdf5"
+    missing.write_bytes(good.read_bytes())
+    with h5py.File(missing, "a") as f:
+        del f["observations/effort"]
+    with pytest.raises(EpisodeFormatError, match="lacks a required dataset"):
+        read_episode(missing)
+
+
+def test_dataset_items(episodes):
+    config = tiny_config()
+    dataset = EpisodeDataset(episodes, config)
+    assert len(dataset) == 3 * EPISODE_LENGTH
+    item = dataset[5]
+    k, d = config.chunk_size, config.state_dim
+    assert item["state"].shape == (d,) and item["state"].dtype == torch.float32
+    assert item["actions"].shape == (k, d)
+    assert item["images"].shape == (2, 3, *config.image_size) and item["images"].dtype == torch.uint8
+    assert not item["is_pad"].any()
+    # The sample's chunk is the episode's next k actions, normalised.
+    episode = read_episode(episodes[0])
+    np.testing.assert_allclose(
+        dataset.stats.unnormalize_action(item["actions"].double().numpy()), episode.action[5 : 5 + k], atol=1e-5
+    )
+
+
+def test_chunks_past_the_episode_end_are_padded(episodes):
+    config = tiny_config()
+    dataset = EpisodeDataset(episodes, config)
+    last_start = EPISODE_LENGTH - 3  # 3 valid steps, k - 3 padded
+    item = dataset[EPISODE_LENGTH + last_start]  # the second episode
+    assert dataset.locate(EPISODE_LENGTH + last_start) == (1, last_start)
+    assert item["is_pad"].tolist() == [False] * 3 + [True] * (config.chunk_size - 3)
+
+
+def test_w_o_force_drops_the_torques(episodes):
+    dataset = EpisodeDataset(episodes, tiny_config(use_force=False))
+    item = dataset[0]
+    assert item["state"].shape == (10,) and item["actions"].shape[1] == 10
+    assert dataset.stats.dim == 10
+
+
+def test_images_are_resized_to_the_config(episodes):
+    config = tiny_config(image_height=32, image_width=40)
+    assert EpisodeDataset(episodes, config)[0]["images"].shape == (2, 3, 32, 40)
+    frame = np.zeros((96, 128, 3), dtype=np.uint8)
+    assert resize_image(frame, 48, 64).shape == (48, 64, 3)
+    assert resize_image(frame, 96, 128) is frame
+    with pytest.raises(ValueError, match="uint8"):
+        resize_image(frame.astype(float), 48, 64)
+
+
+def test_normalisation_round_trips_and_floors_std():
+    rng = np.random.default_rng(0)
+    states = [rng.normal(3.0, 2.0, (50, 4)), rng.normal(3.0, 2.0, (30, 4))]
+    states[0][:, 2] = states[1][:, 2] = 0.5  # a constant dimension
+    actions = [s * 10 for s in states]
+    stats = NormStats.compute(states, actions, std_floor=0.01)
+    assert stats.state_std[2] == 0.01 and stats.action_std[2] == 0.01
+    x = states[0]
+    np.testing.assert_allclose(stats.unnormalize_action(stats.normalize_action(actions[0])), actions[0])
+    normalised = stats.normalize_state(np.concatenate(states))
+    np.testing.assert_allclose(normalised[:, [0, 1, 3]].mean(0), 0, atol=1e-12)
+    np.testing.assert_allclose(normalised[:, [0, 1, 3]].std(0), 1, atol=1e-12)
+    assert np.isfinite(stats.normalize_state(x)).all()
+    again = NormStats.from_dict(stats.to_dict())
+    np.testing.assert_array_equal(again.action_mean, stats.action_mean)
+    with pytest.raises(ValueError, match="std > 0"):
+        NormStats(np.zeros(2), np.zeros(2), np.zeros(2), np.ones(2))
+
+
+def test_split_by_episode():
+    paths = [f"e{i}.hdf5" for i in range(10)]
+    train, val = split_episodes(paths, 0.2, seed=3)
+    assert len(val) == 2 and len(train) == 8 and not set(train) & set(val)
+    assert split_episodes(paths, 0.2, seed=3) == (train, val)
+    assert len(split_episodes(paths[:2], 0.1, seed=0)[1]) == 1
+    assert split_episodes(paths[:1], 0.1, seed=0) == ([Path("e0.hdf5")], [])
+
+
+def test_augmentation_is_seeded_and_keeps_range(episodes):
+    config = tiny_config(augment_shift=0.1, augment_brightness=0.3)
+    dataset = EpisodeDataset(episodes, config)
+    images = collate([dataset[i] for i in range(4)])["images"]
+    a = augment_images(images, config, torch.Generator().manual_seed(1))
+    b = augment_images(images, config, torch.Generator().manual_seed(1))
+    assert a.shape == images.shape and torch.equal(a, b)
+    assert not torch.equal(a, images)
+    assert a.min() >= 0 and a.max() <= 1
+    assert augment_images(images, tiny_config(), torch.Generator()) is images
+
+
+def test_synthetic_images_have_the_asked_size():
+    episode = synthetic_episode(seed=0, length=5, image_size=IMAGE_SIZE)
+    assert episode.images["overhead"].shape == (5, *IMAGE_SIZE, 3)

@@ -1,0 +1,195 @@
+"""Training end to end on synthetic episodes: overfitting, checkpoints, determinism, resume, CLI."""
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from policy_support import EPISODE_LENGTH, make_episodes, tiny_config
+
+from biact_drake.episodes import read_episode
+from biact_drake.policy import cli
+from biact_drake.policy.checkpoint import CheckpointError, load_checkpoint
+from biact_drake.policy.inference import ActPolicy
+from biact_drake.policy.train import train
+
+# The overfit check: on the episodes it was trained on, the predicted chunk (z = 0) is within this
+# mean absolute error of the recorded leader actions, in units of each dimension's std.
+OVERFIT_TOLERANCE = 0.15
+
+
+pytestmark = pytest.mark.usefixtures("torch_single_thread")
+
+
+@pytest.fixture(scope="module")
+def episodes(tmp_path_factory):
+    directory = tmp_path_factory.mktemp("episodes")
+    make_episodes(directory, count=3)
+    return directory
+
+
+@pytest.fixture(scope="module")
+def overfit_run(episodes, tmp_path_factory):
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("run")
+    return train(episodes, tiny_config(), out, progress=False, log=lambda _: None)
+
+
+def _predict_errors(policy: ActPolicy, episodes_dir) -> list[float]:
+    errors = []
+    k = policy.chunk_size
+    for path in sorted(episodes_dir.glob("*.hdf5")):
+        episode = read_episode(path)
+        for t in range(0, EPISODE_LENGTH - k, 5):
+            chunk = policy.predict(episode.follower[t], {c: f[t] for c, f in episode.images.items()})
+            assert chunk.shape == (k, 15)
+            errors.append(np.mean(np.abs(chunk - episode.action[t : t + k]) / policy.stats.action_std))
+    return errors
+
+
+def test_a_tiny_model_overfits_a_few_episodes(overfit_run, episodes):
+    loss = overfit_run.train_loss
+    assert overfit_run.step == 300
+    assert np.mean(loss[-20:]) < np.mean(loss[:5]) / 10
+    l1 = load_checkpoint(overfit_run.last).training["history"]["train_l1"]
+    assert np.mean(l1[-20:]) < np.mean(l1[:5]) / 10, "the L1 term alone falls at least 10×"
+    errors = _predict_errors(ActPolicy.load(overfit_run.best), episodes)
+    assert np.mean(errors) < OVERFIT_TOLERANCE, f"mean normalised chunk error {np.mean(errors):.3f}"
+
+
+def test_run_directory_contents(overfit_run):
+    out = overfit_run.out_dir
+    assert sorted(p.name for p in out.iterdir()) == ["best.pt", "last.pt", "loss.png"]
+    assert (out / "loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    checkpoint = load_checkpoint(overfit_run.last)
+    assert checkpoint.step == 300 and checkpoint.config == tiny_config()
+    assert checkpoint.git_revision  # a commit hash, or "unknown" outside a checkout
+    assert checkpoint.stats.dim == 15 and checkpoint.optimizer is not None
+
+
+def test_save_load_predict_is_identical(overfit_run, episodes):
+    episode = read_episode(sorted(episodes.glob("*.hdf5"))[0])
+    images = {c: f[10] for c, f in episode.images.items()}
+    first = ActPolicy.load(overfit_run.last).predict(episode.follower[10], images)
+    second = ActPolicy.load(overfit_run.last).predict(episode.follower[10], images)
+    np.testing.assert_array_equal(first, second)
+    # The w/o-force slice of a 15-vector is accepted as is; a 10-vector is refused by a 15-d policy.
+    with pytest.raises(ValueError, match="15"):
+        ActPolicy.load(overfit_run.last).predict(episode.follower[10, :10], images)
+    with pytest.raises(ValueError, match="missing"):
+        ActPolicy.load(overfit_run.last).predict(episode.follower[10], {"gripper": images["gripper"]})
+
+
+def test_loading_another_variant_or_image_size_fails_clearly(overfit_run, tmp_path):
+    ActPolicy.load(overfit_run.last, use_force=True, image_size=(48, 64))
+    with pytest.raises(CheckpointError, match=r"Bi-ACT \(with force\) \(15-d.*expects w/o force \(10-d\)"):
+        ActPolicy.load(overfit_run.last, use_force=False)
+    with pytest.raises(CheckpointError, match="trained on 48×64 images, but the caller expects 96×128"):
+        ActPolicy.load(overfit_run.last, image_size=(96, 128))
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(1)}, foreign)
+    with pytest.raises(CheckpointError, match="not a biact-drake policy checkpoint"):
+        ActPolicy.load(foreign)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"\x00" * 100)
+    with pytest.raises(CheckpointError, match="not a readable"):
+        ActPolicy.load(garbage)
+
+
+def test_w_o_force_variant_trains_and_predicts(episodes, tmp_path):
+    result = train(episodes, tiny_config(use_force=False, steps=2, val_every=2), tmp_path, progress=False, log=print)
+    policy = ActPolicy.load(result.last, use_force=False)
+    episode = read_episode(sorted(episodes.glob("*.hdf5"))[0])
+    images = {c: f[0] for c, f in episode.images.items()}
+    assert policy.predict(episode.follower[0], images).shape == (10, 10)  # the 15-vector's τ is ignored
+    assert policy.predict(episode.follower[0, :10], images).shape == (10, 10)
+    with pytest.raises(CheckpointError, match="w/o force"):
+        ActPolicy.load(result.last, use_force=True)
+
+
+def _assert_same_weights(path_a, path_b):
+    a, b = load_checkpoint(path_a).model, load_checkpoint(path_b).model
+    assert a.keys() == b.keys()
+    for key, value in a.items():
+        assert torch.equal(value, b[key]), key
+
+
+def test_training_is_deterministic_and_resumes_exactly(episodes, tmp_path):
+    config = tiny_config(
+        steps=6, val_every=3, val_fraction=0.34, augment_shift=0.1, augment_brightness=0.2, dropout=0.1
+    )
+    quiet = dict(progress=False, log=lambda _: None)
+    a = train(episodes, config, tmp_path / "a", **quiet)
+    b = train(episodes, config, tmp_path / "b", **quiet)
+    assert a.train_loss == b.train_loss
+    _assert_same_weights(a.last, b.last)
+
+    half = tiny_config(**{**config.to_dict(), "steps": 3})
+    train(episodes, half, tmp_path / "c", **quiet)
+    resumed = train(episodes, config, tmp_path / "c", resume=True, **quiet)
+    assert resumed.step == 6 and resumed.train_loss == a.train_loss
+    assert resumed.val_loss == a.val_loss
+    _assert_same_weights(a.last, resumed.last)
+
+    with pytest.raises(FileExistsError, match="resume"):
+        train(episodes, config, tmp_path / "a", **quiet)
+    with pytest.raises(ValueError, match="only steps may change"):
+        train(episodes, tiny_config(steps=8, hidden_dim=32), tmp_path / "a", resume=True, **quiet)
+    with pytest.raises(FileNotFoundError, match="cannot resume"):
+        train(episodes, config, tmp_path / "nothing", resume=True, **quiet)
+
+
+def _parser():
+    parser = argparse.ArgumentParser(prog="biact-drake")
+    subparsers = parser.add_subparsers(dest="command")
+    cli.add_train_parser(subparsers)
+    bench = subparsers.add_parser("bench")
+    cli.add_bench_policy_parser(bench.add_subparsers(dest="bench"))
+    return parser
+
+
+def _config_file(tmp_path, **overrides):
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump({**tiny_config(**overrides).to_dict()}))
+    return path
+
+
+def test_cli_train(episodes, tmp_path, capsys):
+    config = _config_file(tmp_path, steps=4, val_every=2)
+    args = _parser().parse_args(
+        ["train", "--data", str(episodes), "--config", str(config), "--out", str(tmp_path / "run")]
+    )
+    assert args.func(args) == 0
+    args = _parser().parse_args(
+        [
+            "train",
+            "--data",
+            str(episodes),
+            "--config",
+            str(config),
+            "--out",
+            str(tmp_path / "run"),
+            "--resume",
+            "--steps",
+            "6",
+        ]
+    )
+    assert args.func(args) == 0
+    assert load_checkpoint(tmp_path / "run" / "last.pt").step == 6
+    assert "trained to step 6" in capsys.readouterr().out
+
+
+def test_cli_bench_policy_json(tmp_path, capsys):
+    config = _config_file(tmp_path)
+    args = _parser().parse_args(
+        ["bench", "policy", "--config", str(config), "--json", "--threads", "1", "--budget", "0.5"]
+    )
+    assert args.func(args) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["query_ms"] > 0 and result["train_step_ms"] > 0 and result["threads"] == 1
+    args = _parser().parse_args(["bench", "policy", "--config", str(config), "--threads", "1", "--budget", "0.2"])
+    args.func(args)
+    out = capsys.readouterr().out
+    assert "query_ms" in out and "train_step_ms" in out

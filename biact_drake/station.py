@@ -30,7 +30,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import Adder, MatrixGain
 
 from biact_drake.arm import ArmJoints
@@ -49,6 +49,28 @@ ARM_ROLES = (LEADER, FOLLOWER)
 SceneHook = Callable[[MultibodyPlant, Parser], None]
 
 
+def PopulateStationModels(plant: MultibodyPlant, parser: Parser, config: StationConfig, scene: SceneHook | None = None):
+    """Adds the table, both arms (welded at their bases) and the scene to an unfinalized plant.
+
+    Returns {"leader": instance, "follower": instance}. Used for the physics plant and for any
+    copy that must match it index for index (e.g. a rendering-only plant).
+    """
+    add_models_package(parser.package_map())
+    table = parser.AddModels(url=model_url("table.sdf"))[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("top", table))
+    instances = {}
+    for role, base in ((LEADER, config.leader_base), (FOLLOWER, config.follower_base)):
+        parser.SetAutoRenaming(True)
+        instance = parser.AddModels(url=ARM_MODEL)[0]
+        plant.RenameModelInstance(instance, role)
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("link1", instance), RigidTransform(base))
+        instances[role] = instance
+    apply_viscous_friction(plant, list(instances.values()), config.motor)
+    if scene is not None:
+        scene(plant, parser)
+    return instances
+
+
 def AddStationPlant(builder: DiagramBuilder, config: StationConfig, scene: SceneHook | None = None):
     """Adds the plant with the table, both arms and the scene; returns (plant, scene_graph, arms).
 
@@ -65,20 +87,7 @@ def AddStationPlant(builder: DiagramBuilder, config: StationConfig, scene: Scene
         builder,
     )
     plant.set_name("plant")
-    parser = Parser(plant)
-    add_models_package(parser.package_map())
-    table = parser.AddModels(url=model_url("table.sdf"))[0]
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("top", table))
-    instances = {}
-    for role, base in ((LEADER, config.leader_base), (FOLLOWER, config.follower_base)):
-        parser.SetAutoRenaming(True)
-        instance = parser.AddModels(url=ARM_MODEL)[0]
-        plant.RenameModelInstance(instance, role)
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("link1", instance), RigidTransform(base))
-        instances[role] = instance
-    apply_viscous_friction(plant, list(instances.values()), config.motor)
-    if scene is not None:
-        scene(plant, parser)
+    instances = PopulateStationModels(plant, Parser(plant), config, scene)
     plant.Finalize()
 
     # The leader moves in free air: exclude its geometry from all contact.
@@ -102,13 +111,17 @@ def MakeBilateralStation(
     config: StationConfig | None = None,
     *,
     operator_plan: WaypointPlan | None = None,
+    operator: System | None = None,
     scene: SceneHook | None = None,
     meshcat: Meshcat | None = None,
     disturbance_input: bool = False,
 ) -> Diagram:
     """Builds the teleoperation diagram; returns it (named "bilateral_station").
 
-    ``operator_plan=None`` means no operator input: the hand is off the leader. With
+    The operator is either a scripted ``operator_plan`` or an ``operator`` system (e.g. one that
+    reacts to what the hand feels): its output port 0 is the hand target [θ*, ω*] (10), and an
+    input port named ``hand_torque``, if it has one, receives the hand's torque on the leader.
+    Neither means no operator input: the hand is off the leader. With
     ``disturbance_input``, the diagram has an input port ``disturbance_torque`` (10, motor side,
     [leader, follower], N·m) of torques applied to the joints besides the motors and the hand,
     e.g. to push on an arm in an experiment.
@@ -160,11 +173,17 @@ def MakeBilateralStation(
     builder.Connect(plant.get_state_output_port(), motors.plant_state_input)
     builder.Connect(motors.actuation_output, plant.get_actuation_input_port())
 
-    operator = builder.AddSystem(MakeScriptedOperator(operator_plan, config.initial_positions))
-    hand = builder.AddNamedSystem(
-        "hand", OperatorHand(plant, arms[LEADER], config.operator, engaged=operator_plan is not None)
-    )
-    builder.Connect(operator.get_output_port(), hand.hand_target_input)
+    if operator is not None and operator_plan is not None:
+        raise ValueError("give the station an operator_plan or an operator system, not both")
+    engaged = operator is not None or operator_plan is not None
+    if operator is None:
+        operator = MakeScriptedOperator(operator_plan, config.initial_positions)
+    operator.set_name("operator")
+    builder.AddSystem(operator)
+    hand = builder.AddNamedSystem("hand", OperatorHand(plant, arms[LEADER], config.operator, engaged=engaged))
+    if operator.HasInputPort("hand_torque"):
+        builder.Connect(hand.hand_torque_output, operator.GetInputPort("hand_torque"))
+    builder.Connect(operator.get_output_port(0), hand.hand_target_input)
     builder.Connect(plant.get_state_output_port(), hand.plant_state_input)
     if disturbance_input:
         to_generalized = np.hstack([arms[role].motor_to_generalized_force() for role in ARM_ROLES])
@@ -190,7 +209,7 @@ def MakeBilateralStation(
         builder.ExportOutput(observer.state_outputs[role], f"{role}_state")
         builder.ExportOutput(observer.disturbance_outputs[role], f"{role}_disturbance")
     builder.ExportOutput(controller.current_output, "current")
-    builder.ExportOutput(operator.get_output_port(), "hand_target")
+    builder.ExportOutput(operator.get_output_port(0), "hand_target")
     builder.ExportOutput(hand.hand_torque_output, "hand_torque")
     builder.ExportOutput(contact_to_motor.get_output_port(), "follower_contact_torque")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from biact_drake.config import JOINT_NAMES, ConfigError, load_station_config
+from biact_drake.episodes import EpisodeFormatError
 
 
 def _print_json(result: dict) -> None:
@@ -70,6 +71,92 @@ def cmd_bench_station(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_image_size(text: str) -> tuple[int, int]:
+    try:
+        height, width = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW (e.g. 96x128), got {text!r}") from None
+    if height <= 0 or width <= 0:
+        raise argparse.ArgumentTypeError(f"image sizes must be positive, got {text!r}")
+    return height, width
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from biact_drake.config import CameraConfig, RecorderConfig
+    from biact_drake.episodes import write_episode
+    from biact_drake.recorder import record_teleop
+
+    config = load_station_config(args.config)
+    height, width = args.image_size
+    recorder = RecorderConfig(force_filter_cutoff_hz=args.force_cutoff)
+    episode = record_teleop(
+        args.scenario,
+        config,
+        cameras=CameraConfig(height=height, width=width),
+        recorder=recorder,
+        duration=args.duration,
+    )
+    path = write_episode(args.out, episode)
+    result = {"episode": str(path), "task": episode.attrs["task"], "steps": len(episode)}
+    if args.json:
+        _print_json(result)
+    else:
+        print(
+            f"wrote {path}: {result['task']}, {len(episode)} steps at {recorder.record_rate_hz:g} Hz, {height}x{width}"
+        )
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from biact_drake.episodes import read_episode
+    from biact_drake.replay import describe, replay_in_meshcat, write_camera_video
+
+    episode = read_episode(args.episode, images=args.mp4 is not None)
+    summary = describe(episode)
+    log = sys.stderr if args.json else sys.stdout
+    if args.mp4:
+        summary["mp4"] = str(write_camera_video(episode, args.mp4))
+    meshcat = None
+    if args.meshcat or args.html:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+        print(f"Meshcat: {meshcat.web_url()}", file=log, flush=True)
+        replay_in_meshcat(episode, meshcat)
+    if args.html:
+        Path(args.html).write_text(meshcat.StaticHtml())
+        summary["html"] = str(args.html)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(
+            f"{args.episode}: task {summary['task']}, object {summary['object']}, {summary['steps']} steps "
+            f"({summary['seconds']:.2f} s at {summary['record_rate_hz']:g} Hz)"
+        )
+        for key in ("mp4", "html"):
+            if key in summary:
+                print(f"  {key} saved to {summary[key]}")
+    if args.meshcat and sys.stdin.isatty():
+        input("Meshcat stays up until you press Enter... ")
+    return 0
+
+
+def cmd_bench_record(args: argparse.Namespace) -> int:
+    from biact_drake.recorder import bench_record
+
+    result = bench_record(load_station_config(args.config), duration=args.duration)
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"without cameras      {result['real_time_factor_without_cameras']:6.2f}x real time")
+        for size, factor in result["real_time_factor"].items():
+            print(
+                f"two cameras {size:>9} {factor:6.2f}x real time  "
+                f"({result['camera_pair_ms'][size]:.1f} ms per record step for the images)"
+            )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="biact-drake", description="A simulated Bi-ACT lab in Drake.")
     subparsers = parser.add_subparsers(dest="command", required=True)
@@ -83,6 +170,26 @@ def build_parser() -> argparse.ArgumentParser:
     teleop.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     teleop.set_defaults(func=cmd_teleop)
 
+    record = subparsers.add_parser("record", help="record one teleoperation demonstration as an episode file")
+    record.add_argument("--scenario", choices=("free", "contact"), default="free")
+    record.add_argument("--out", type=Path, required=True, help="episode file to write (.hdf5)")
+    record.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    record.add_argument("--image-size", type=_parse_image_size, default=(360, 640), help="camera HxW (default 360x640)")
+    record.add_argument(
+        "--force-cutoff", type=float, default=25.0, help="low-pass cutoff on the recorded τ, Hz (0: raw; default 25)"
+    )
+    record.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
+    record.add_argument("--json", action="store_true")
+    record.set_defaults(func=cmd_record)
+
+    replay = subparsers.add_parser("replay", help="replay an episode: Meshcat animation and/or camera video")
+    replay.add_argument("episode", type=Path)
+    replay.add_argument("--mp4", type=Path, default=None, help="write both camera streams side by side here")
+    replay.add_argument("--meshcat", action="store_true", help="show the motion in Meshcat (prints the URL)")
+    replay.add_argument("--html", type=Path, default=None, help="save a self-contained Meshcat replay here")
+    replay.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    replay.set_defaults(func=cmd_replay)
+
     bench = subparsers.add_parser("bench", help="benchmarks that print measured figures")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     station = bench_sub.add_parser("station", help="teleoperation diagram vs bare plant, per step")
@@ -90,6 +197,11 @@ def build_parser() -> argparse.ArgumentParser:
     station.add_argument("--config", type=Path, default=None)
     station.add_argument("--json", action="store_true")
     station.set_defaults(func=cmd_bench_station)
+    record_bench = bench_sub.add_parser("record", help="real-time factor of recording with both cameras at 100 Hz")
+    record_bench.add_argument("--duration", type=float, default=2.0, help="simulated seconds per image size")
+    record_bench.add_argument("--config", type=Path, default=None)
+    record_bench.add_argument("--json", action="store_true")
+    record_bench.set_defaults(func=cmd_bench_record)
 
     _add_policy_commands(subparsers, bench_sub)
     return parser
@@ -110,6 +222,12 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args) or 0
     except ConfigError as error:
         print(f"biact-drake: bad configuration: {error}", file=sys.stderr)
+        return 2
+    except EpisodeFormatError as error:
+        print(f"biact-drake: bad episode file: {error}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as error:
+        print(f"biact-drake: {error}", file=sys.stderr)
         return 2
 
 

@@ -160,8 +160,8 @@ class OperatorConfig(_Validated):
     """The simulated human: a joint-space spring-damper on the leader toward a scripted target."""
 
     # K_h, N·m/rad, and D_h, N·m·s/rad, of the hand.
-    stiffness: list[float] = _vector(3.0, 3.0, 3.0, 2.0, 1.0)
-    damping: list[float] = _vector(0.2, 0.2, 0.2, 0.15, 0.1)
+    stiffness: list[float] = _vector(3.0, 3.0, 3.0, 2.0, 3.0)
+    damping: list[float] = _vector(0.2, 0.2, 0.2, 0.15, 0.15)
 
     def validate(self):
         _per_joint("operator.stiffness", self.stiffness, nonnegative=True)
@@ -209,6 +209,98 @@ class StationConfig(_Validated):
         _per_joint("initial_positions", self.initial_positions)
         for part in (self.motor, self.nominal, self.observer, self.controller, self.operator):
             part.validate()
+
+
+@dc.dataclass
+class CameraConfig(_Validated):
+    """The two cameras (DESIGN.md): "overhead", fixed in the world, and "gripper", on the follower's wrist.
+
+    Each pose is an eye position, a point it looks at and an up direction, all in the camera's
+    parent frame: the world for "overhead" (the follower's base is the origin, the table top is
+    z = 0), the follower's ``link5`` body for "gripper" (+x runs along the gripper, the fingertips
+    are 0.08-0.13 m out; +z is the gripper's top side at the zero pose). Both cameras share one
+    image size, as the policy stacks their images.
+    """
+
+    # Image size, pixels (H × W; the Bi-ACT paper records 360 × 640).
+    height: int = 360
+    width: int = 640
+    # Vertical field of view, degrees (a 45° webcam at 640 × 360 sees ≈ 74° across).
+    overhead_fov_y_deg: float = 45.0
+    # The wrist camera is wide so that both fingers and what lies between them stay in view.
+    gripper_fov_y_deg: float = 60.0
+    # Overhead: high in front of the follower and to its side (−y, away from the leader), looking
+    # down ≈ 37° at it and its workspace: a three-quarter view that shows the gripper's height as
+    # well as its place on the table.
+    overhead_position: list[float] = _vector(0.55, -0.40, 0.50)
+    overhead_target: list[float] = _vector(0.17, 0.02, 0.07)
+    overhead_up: list[float] = _vector(0.0, 0.0, 1.0)
+    # Gripper: above the wrist's front end, looking down (≈ 38°) past the fingers toward their tips.
+    gripper_position: list[float] = _vector(0.06, 0.0, 0.05)
+    gripper_target: list[float] = _vector(0.15, 0.0, -0.02)
+    gripper_up: list[float] = _vector(0.0, 0.0, 1.0)
+    # Clipping planes, m: nothing nearer or farther is drawn.
+    near: float = 0.01
+    far: float = 3.0
+    # In the lab the leader stands before the operator, out of the follower's cameras; here it
+    # shares the table, so by default it is left out of the rendered scene (the policy, which
+    # replaces the leader, must not learn from an image of it).
+    show_leader: bool = False
+
+    def validate(self):
+        for name in ("height", "width"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ConfigError(f"cameras.{name} must be a positive integer, got {value!r}")
+        for name in ("overhead_fov_y_deg", "gripper_fov_y_deg"):
+            value = getattr(self, name)
+            _scalar(f"cameras.{name}", value, positive=True)
+            if value >= 180:
+                raise ConfigError(f"cameras.{name} must be < 180 degrees, got {value}")
+        for camera in ("overhead", "gripper"):
+            vectors = {}
+            for part in ("position", "target", "up"):
+                name = f"{camera}_{part}"
+                vector = getattr(self, name)
+                if len(vector) != 3:
+                    raise ConfigError(f"cameras.{name} needs 3 values (x, y, z), got {len(vector)}")
+                for value in vector:
+                    _scalar(f"cameras.{name}", value)
+                vectors[part] = vector
+            view = [t - p for t, p in zip(vectors["target"], vectors["position"], strict=True)]
+            up = vectors["up"]
+            cross = (
+                view[1] * up[2] - view[2] * up[1],
+                view[2] * up[0] - view[0] * up[2],
+                view[0] * up[1] - view[1] * up[0],
+            )
+            view_norm, up_norm = math.hypot(*view), math.hypot(*up)
+            if view_norm < 1e-6 or up_norm < 1e-9:
+                raise ConfigError(f"cameras.{camera}: the target must differ from the position and up must be nonzero")
+            if math.hypot(*cross) < 1e-6 * view_norm * up_norm:
+                raise ConfigError(f"cameras.{camera}_up must not be parallel to the viewing direction")
+        _scalar("cameras.near", self.near, positive=True)
+        _scalar("cameras.far", self.far, positive=True)
+        if self.far <= self.near:
+            raise ConfigError(f"cameras.far ({self.far}) must exceed cameras.near ({self.near})")
+
+
+@dc.dataclass
+class RecorderConfig(_Validated):
+    """The episode recorder: what it samples, how often, and how the force channel is conditioned."""
+
+    # Samples per second written to the episode (DESIGN.md: data aligned to 100 Hz). The control
+    # period must divide the record period.
+    record_rate_hz: float = 100.0
+    # Cutoff (Hz) of a first-order low-pass on τ̂ of both arms, run at the control rate before the
+    # samples are taken; 0 records the raw estimate. Raw τ̂ jitters by 0.04-0.3 N·m std from
+    # encoder quantisation (DESIGN.md), and sampling it at 100 Hz would alias that into the data;
+    # 25 Hz keeps a grasp's rise (tens of ms) and adds ≈ 6 ms of lag.
+    force_filter_cutoff_hz: float = 25.0
+
+    def validate(self):
+        _scalar("recorder.record_rate_hz", self.record_rate_hz, positive=True)
+        _scalar("recorder.force_filter_cutoff_hz", self.force_filter_cutoff_hz, nonnegative=True)
 
 
 def load_station_config(filename: str | Path | None = None, *, data: str | None = None) -> StationConfig:

@@ -8,9 +8,13 @@ Layout (schema version 1, DESIGN.md "Episode files"), all written at ``record_ra
     /observations/images/<camera>  (T, H, W, 3) uint8 RGB, cameras "gripper" and "overhead"
     /action                (T, 15) the leader's [θ, ω, τ]: what the policy learns to output
     /leader/qpos, /leader/qvel, /leader/effort  (T, 5) the leader's own signals
+    /sim/plant_positions   (T, nq) optional: the simulator's generalized positions, for replay
 
     attributes: schema_version (int), task, object, seed, control_rate_hz, record_rate_hz,
-                success_<stage> (bool, one per task stage)
+                success_<stage> (bool, one per task stage); recorded episodes also carry
+                force_filter_cutoff_hz and the YAML of their station_config and camera_config
+
+Optional datasets and attributes may be absent; a reader that does not know one ignores it.
 
 Joint order is :data:`biact_drake.config.JOINT_NAMES`. A file is written under a temporary name and
 renamed when complete (:func:`write_episode`), so a file that ends in ``.hdf5`` is whole; the
@@ -37,6 +41,7 @@ EPISODE_SUFFIX = ".hdf5"
 
 REQUIRED_ATTRS = ("schema_version", "task", "object", "seed", "control_rate_hz", "record_rate_hz")
 _ARM_KEYS = ("qpos", "qvel", "effort")
+PLANT_POSITIONS = "sim/plant_positions"
 
 
 class EpisodeFormatError(ValueError):
@@ -57,6 +62,8 @@ class Episode:
     images: dict[str, np.ndarray] = dc.field(default_factory=dict)
     # File attributes (schema_version, task, object, seed, rates, success_<stage>).
     attrs: dict = dc.field(default_factory=dict)
+    # (T, nq) the simulator's generalized positions (/sim/plant_positions), or None if not recorded.
+    plant_positions: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.action)
@@ -73,12 +80,19 @@ def list_episodes(directory: str | Path) -> list[Path]:
 def open_episode(path: str | Path) -> h5py.File:
     """Opens an episode file read-only after checking its schema; the caller closes it."""
     path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no episode file {path}")
     try:
         f = h5py.File(path, "r")
     except OSError as e:  # h5py raises OSError for truncated and non-HDF5 files alike
-        raise EpisodeFormatError(f"{path} is not a readable HDF5 episode file ({e})") from e
+        # HDF5 stores the file's end address up front, so a cut-off file fails here, at open.
+        reason = "it is truncated (cut off while being written?)" if "truncated" in str(e) else "not an HDF5 file"
+        raise EpisodeFormatError(f"{path} is not a readable HDF5 episode file: {reason} ({e})") from e
     try:
         check_episode(f, path)
+    except OSError as e:  # metadata that the file's end should have held
+        f.close()
+        raise EpisodeFormatError(f"{path} is truncated or corrupt ({e})") from e
     except BaseException:
         f.close()
         raise
@@ -119,6 +133,10 @@ def check_episode(f: h5py.File, path: str | Path = "<episode>") -> int:
             raise EpisodeFormatError(
                 f"{path}: /observations/images/{name} has shape {shape}, expected ({length}, H, W, 3)"
             )
+    if PLANT_POSITIONS in f:
+        shape = f[PLANT_POSITIONS].shape
+        if len(shape) != 2 or shape[0] != length:
+            raise EpisodeFormatError(f"{path}: /{PLANT_POSITIONS} has shape {shape}, expected ({length}, nq)")
     return length
 
 
@@ -136,6 +154,7 @@ def read_episode(path: str | Path, *, images: bool = True) -> Episode:
                 leader=_arm_state(f, "leader"),
                 images={name: np.asarray(f[f"observations/images/{name}"]) for name in CAMERA_NAMES} if images else {},
                 attrs={k: _plain(v) for k, v in f.attrs.items()},
+                plant_positions=np.asarray(f[PLANT_POSITIONS], dtype=np.float64) if PLANT_POSITIONS in f else None,
             )
         except OSError as e:  # a dataset whose chunks were cut off
             raise EpisodeFormatError(f"{path} is truncated or corrupt ({e})") from e
@@ -152,8 +171,17 @@ def _plain(value):
     return value
 
 
-def write_episode(path: str | Path, episode: Episode) -> Path:
-    """Writes ``episode`` to ``path`` atomically: a temporary name first, renamed when complete."""
+# gzip level of the image datasets. Rendered frames are mostly flat colour: level 1 makes a
+# 6 s episode at 180×320 7.7 MB instead of 208 MB (raw, 9 s at 360×640 would be ≈ 1.2 GB) and
+# costs ≈ 0.25 ms more per frame read. Any HDF5 reader decodes gzip.
+IMAGE_COMPRESSION = 1
+
+
+def write_episode(path: str | Path, episode: Episode, *, image_compression: int | None = IMAGE_COMPRESSION) -> Path:
+    """Writes ``episode`` to ``path`` atomically: a temporary name first, renamed when complete.
+
+    ``image_compression`` is the gzip level (0-9) of the camera streams; None stores them raw.
+    """
     path = Path(path)
     length = len(episode)
     for name, array in (("follower", episode.follower), ("action", episode.action), ("leader", episode.leader)):
@@ -166,6 +194,9 @@ def write_episode(path: str | Path, episode: Episode) -> Path:
     missing = [a for a in REQUIRED_ATTRS if a not in attrs]
     if missing:
         raise ValueError(f"episode.attrs lacks {missing}")
+    positions = episode.plant_positions
+    if positions is not None and (positions.ndim != 2 or positions.shape[0] != length):
+        raise ValueError(f"episode.plant_positions has shape {positions.shape}, expected ({length}, nq)")
     with atomic_path(path) as partial, h5py.File(partial, "w") as f:
         for group, state in (("observations", episode.follower), ("leader", episode.leader)):
             for i, key in enumerate(_ARM_KEYS):
@@ -178,7 +209,15 @@ def write_episode(path: str | Path, episode: Episode) -> Path:
                     f"images[{name!r}] must be ({length}, H, W, 3) uint8, got {frames.shape} {frames.dtype}"
                 )
             # One chunk per frame: a training sample reads single frames.
-            f.create_dataset(f"observations/images/{name}", data=frames, chunks=(1, *frames.shape[1:]))
+            f.create_dataset(
+                f"observations/images/{name}",
+                data=frames,
+                chunks=(1, *frames.shape[1:]),
+                compression=None if image_compression is None else "gzip",
+                compression_opts=image_compression,
+            )
+        if positions is not None:
+            f[PLANT_POSITIONS] = np.asarray(positions, dtype=np.float64)
         for key, value in attrs.items():
             f.attrs[key] = value
     return path

@@ -35,7 +35,7 @@ from pydrake.systems.primitives import Adder, MatrixGain
 
 from biact_drake.arm import ArmJoints
 from biact_drake.bilateral import BilateralController
-from biact_drake.config import StationConfig
+from biact_drake.config import CameraConfig, StationConfig
 from biact_drake.motor import MotorModel, apply_viscous_friction
 from biact_drake.observers import ARM_MODEL, ArmObserver
 from biact_drake.operator import MakeScriptedOperator, OperatorHand, WaypointPlan
@@ -115,6 +115,7 @@ def MakeBilateralStation(
     scene: SceneHook | None = None,
     meshcat: Meshcat | None = None,
     disturbance_input: bool = False,
+    cameras: CameraConfig | None = None,
 ) -> Diagram:
     """Builds the teleoperation diagram; returns it (named "bilateral_station").
 
@@ -132,6 +133,8 @@ def MakeBilateralStation(
     the leader's motors), ``follower_contact_torque`` (5, the simulator's generalized contact
     forces on the follower, motor side), ``plant_state``, and the plant's two force inputs
     ``actuation`` and ``applied_generalized_force`` (for replaying a run on the bare plant).
+    With ``cameras``, also ``gripper_image`` and ``overhead_image`` (``ImageRgba8U``, rendered only
+    when evaluated, from a rendering-only scene: see :mod:`biact_drake.cameras`).
     """
     config = config or StationConfig()
     config.validate()
@@ -215,6 +218,12 @@ def MakeBilateralStation(
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")
     builder.ExportOutput(motors.actuation_output, "actuation")
     builder.ExportOutput(hand.applied_force_output, "applied_generalized_force")
+
+    if cameras is not None:
+        from biact_drake.cameras import AddCameras  # cameras.py builds on this module
+
+        for name, port in AddCameras(builder, config, scene, plant, cameras).items():
+            builder.ExportOutput(port, f"{name}_image")
 
     if meshcat is not None:
         visualizer = MeshcatVisualizer.AddToBuilder(

@@ -1,0 +1,168 @@
+"""The station's two cameras, rendered from a geometry-only copy of the station.
+
+Diagram (names as added to the builder)::
+
+    plant ─state─► render_poses ─geometry poses─► render_scene_graph ─query─┬─► overhead_camera ─color_image─►
+                    (MultibodyPositionToGeometryPose                          └─► gripper_camera  ─color_image─►
+                     over render_plant, not in the diagram)
+
+Why a second SceneGraph: a render engine registered in the physics SceneGraph cost 75-130 µs on
+every 1 kHz plant step here, even when no image was taken (DESIGN.md "Measured on this machine").
+The copy has no state and no events: its poses, the render and the images are computed only when
+something evaluates an image port (the recorder, at 100 Hz), and a diagram without a reader pays
+nothing per step.
+
+``render_plant`` is a second MultibodyPlant built by :func:`PopulateStationModels` from the same
+config and scene hook, so its positions match the physics plant's index for index; it is never
+stepped and is not a system of the diagram (``render_poses`` holds it, and keeps a Python reference
+to it: a plant only C++ references can be garbage-collected under the diagram, DESIGN.md
+"Pitfalls"). Its SDF <visual> elements carry the illustration and perception roles (Drake's parser
+gives a visual both by default, with the SDF diffuse colour as the perception colour).
+
+Camera frames are Drake's: +z along the optical axis, +x to the image's right, +y down.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.geometry import (
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    LightParameter,
+    MakeRenderEngineVtk,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+    Role,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import ApplyMultibodyPlantConfig, MultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.framework import DiagramBuilder, OutputPort
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
+
+from biact_drake.config import CameraConfig, StationConfig
+from biact_drake.station import FOLLOWER, LEADER, PopulateStationModels, SceneHook
+
+OVERHEAD, GRIPPER = "overhead", "gripper"
+# The body the gripper camera rides on, in the follower's model instance.
+GRIPPER_CAMERA_BODY = "link5"
+RENDERER = "vtk"
+RENDER_SCENE_GRAPH = "render_scene_graph"
+
+
+def _lights() -> list[LightParameter]:
+    """A ceiling light (world frame, from above and slightly behind the follower) and a weaker
+    headlight on each camera, so that the table's top is lit from every camera's angle."""
+    return [
+        LightParameter(type="directional", frame="world", direction=[0.2, 0.3, -1.0], intensity=0.8),
+        LightParameter(type="directional", frame="camera", direction=[0.0, 0.0, 1.0], intensity=0.4),
+    ]
+
+
+def look_at(position, target, up) -> RigidTransform:
+    """X_PC of a camera at ``position`` looking at ``target`` with ``up`` pointing up in its image.
+
+    All three are in the parent frame P. C is Drake's camera frame: +z along the view, +x right, +y down.
+    """
+    position, target, up = (np.asarray(v, dtype=float) for v in (position, target, up))
+    z = target - position
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    norm = np.linalg.norm(x)
+    if norm < 1e-9:
+        raise ValueError("the camera's up direction is parallel to its viewing direction")
+    x /= norm
+    y = np.cross(z, x)
+    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), position)
+
+
+def camera_poses(cameras: CameraConfig) -> dict[str, RigidTransform]:
+    """Each camera's pose in its parent frame: the world for "overhead", the follower's link5 for "gripper"."""
+    return {
+        OVERHEAD: look_at(cameras.overhead_position, cameras.overhead_target, cameras.overhead_up),
+        GRIPPER: look_at(cameras.gripper_position, cameras.gripper_target, cameras.gripper_up),
+    }
+
+
+def _color_and_depth(cameras: CameraConfig, fov_y_deg: float) -> tuple[ColorRenderCamera, DepthRenderCamera]:
+    core = RenderCameraCore(
+        RENDERER,
+        CameraInfo(width=cameras.width, height=cameras.height, fov_y=np.radians(fov_y_deg)),
+        ClippingRange(cameras.near, cameras.far),
+        RigidTransform(),
+    )
+    # RgbdSensor wants a depth camera too; depth is rendered only if its port is evaluated.
+    return ColorRenderCamera(core), DepthRenderCamera(core, DepthRange(cameras.near, cameras.far))
+
+
+def AddCameras(
+    builder: DiagramBuilder,
+    config: StationConfig,
+    scene: SceneHook | None,
+    plant: MultibodyPlant,
+    cameras: CameraConfig,
+) -> dict[str, OutputPort]:
+    """Adds the rendering-only scene and the two cameras; returns their color image ports by camera name.
+
+    ``plant`` is the physics plant in ``builder`` (its state drives the rendered poses), built from
+    ``config`` and ``scene`` by :func:`biact_drake.station.AddStationPlant`. The ports carry
+    ``ImageRgba8U`` images of ``cameras.height`` × ``cameras.width``.
+    """
+    cameras.validate()
+    scene_graph = builder.AddNamedSystem(RENDER_SCENE_GRAPH, SceneGraph())
+    scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(lights=_lights())))
+    render_plant = MultibodyPlant(config.time_step)
+    render_plant.set_name("render_plant")
+    # Same solver family as the physics plant, so the gripper's mimic coupler parses the same way.
+    ApplyMultibodyPlantConfig(
+        MultibodyPlantConfig(
+            time_step=config.time_step,
+            discrete_contact_approximation=config.discrete_contact_approximation,
+            contact_model="point",
+        ),
+        render_plant,
+    )
+    render_plant.RegisterAsSourceForSceneGraph(scene_graph)
+    instances = PopulateStationModels(render_plant, Parser(render_plant), config, scene)
+    render_plant.Finalize()
+    if (render_plant.num_positions(), render_plant.num_velocities()) != (plant.num_positions(), plant.num_velocities()):
+        raise ValueError(
+            f"the rendering plant has {render_plant.num_positions()} positions and {render_plant.num_velocities()} "
+            f"velocities, the physics plant {plant.num_positions()} and {plant.num_velocities()}: the scene hook "
+            "must add the same models every time it is called"
+        )
+    if not cameras.show_leader:
+        source = render_plant.get_source_id()
+        for body_index in render_plant.GetBodyIndices(instances[LEADER]):
+            for geometry in render_plant.GetVisualGeometriesForBody(render_plant.get_body(body_index)):
+                if scene_graph.model_inspector().GetPerceptionProperties(geometry) is not None:
+                    scene_graph.RemoveRole(source, geometry, Role.kPerception)
+
+    to_poses = builder.AddNamedSystem("render_poses", MultibodyPositionToGeometryPose(render_plant, True))
+    to_poses.render_plant = render_plant  # the Python reference the pitfall asks for
+    builder.Connect(plant.get_state_output_port(), to_poses.get_input_port())
+    builder.Connect(to_poses.get_output_port(), scene_graph.get_source_pose_port(render_plant.get_source_id()))
+
+    poses = camera_poses(cameras)
+    wrist = render_plant.GetBodyByName(GRIPPER_CAMERA_BODY, instances[FOLLOWER])
+    parents = {
+        OVERHEAD: scene_graph.world_frame_id(),
+        GRIPPER: render_plant.GetBodyFrameIdOrThrow(wrist.index()),
+    }
+    fovs = {OVERHEAD: cameras.overhead_fov_y_deg, GRIPPER: cameras.gripper_fov_y_deg}
+    ports = {}
+    for name in (GRIPPER, OVERHEAD):
+        color, depth = _color_and_depth(cameras, fovs[name])
+        sensor = builder.AddNamedSystem(f"{name}_camera", RgbdSensor(parents[name], poses[name], color, depth))
+        builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+        ports[name] = sensor.color_image_output_port()
+    return ports
+
+
+def rgb_array(image: ImageRgba8U) -> np.ndarray:
+    """A rendered image as a fresh (H, W, 3) uint8 RGB array (the episode files' layout)."""
+    return np.array(image.data[:, :, :3], dtype=np.uint8, copy=True)

@@ -1,0 +1,346 @@
+"""The 100 Hz episode recorder, and a recorded teleoperation demonstration.
+
+Diagram (names as added to the builder by :func:`AddEpisodeRecorder`)::
+
+    station ─follower_state─┐                  ┌─► recorder.follower_state
+            ─leader_state───┴► force_filter ───┴─► recorder.leader_state
+                               (1 kHz low-pass on τ̂, C++)
+            ─gripper_image──────────────────────► recorder.gripper_image     (rendered when sampled)
+            ─overhead_image─────────────────────► recorder.overhead_image
+            ─plant_state────────────────────────► recorder.plant_state       (positions, for replay)
+
+The recorder is the diagram's only Python system (any Python LeafSystem costs ≈ 15 µs per 1 kHz
+step by being there, DESIGN.md); the force filter runs at the control rate because sampling the
+raw τ̂ at 100 Hz would alias its quantisation jitter into the data, and it is a Drake
+``LinearSystem`` so that it steps in C++.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.common.yaml import yaml_dump_typed
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.primitives import Demultiplexer, LinearSystem, Multiplexer
+from pydrake.systems.sensors import ImageRgba8U
+
+from biact_drake.cameras import rgb_array
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, CameraConfig, RecorderConfig, StationConfig
+from biact_drake.episodes import CAMERA_NAMES, SCHEMA_VERSION, Episode, write_episode
+from biact_drake.station import MakeBilateralStation
+
+ROLES = ("follower", "leader")
+# Episode attribute "object" when a task has no object (HDF5 attributes cannot hold None).
+NO_OBJECT = "none"
+
+
+class EpisodeRecorder(LeafSystem):
+    """Samples the follower, the leader, the cameras and the plant's positions at the record rate.
+
+    .. pydrake_system::
+
+        name: EpisodeRecorder
+        input_ports:
+        - follower_state
+        - leader_state
+        - plant_state
+        - gripper_image
+        - overhead_image
+
+    ``follower_state``/``leader_state`` are the arms' 15-vectors [θ, ω, τ]; ``plant_state`` is the
+    physics plant's [q, v] (its first ``num_positions`` entries are recorded, for replay); one
+    abstract ``<camera>_image`` port (``ImageRgba8U``) per name in ``camera_names``. A periodic
+    publish event samples them all at ``t = 0, period, 2·period, ...`` (both ends of an
+    ``AdvanceTo``); an initialization event empties the buffers, so each ``Simulator.Initialize``
+    starts a new episode.
+
+    The samples are kept in Python lists on the system, not in the context: this is a sink that
+    no other system reads, its images run to hundreds of MB per episode at 360×640 (which abstract
+    state would copy with every context clone), and publish events may not change state anyway.
+    It therefore records one simulation at a time.
+    """
+
+    def __init__(
+        self,
+        num_positions: int,
+        num_velocities: int,
+        *,
+        period: float,
+        camera_names: Sequence[str] = CAMERA_NAMES,
+        attrs: dict | None = None,
+    ):
+        super().__init__()
+        if not period > 0:
+            raise ValueError(f"the record period must be > 0, got {period}")
+        self.period = float(period)
+        self.num_positions = int(num_positions)
+        self.camera_names = tuple(camera_names)
+        # Attributes every episode of this recorder carries (rates, configs); write() adds the task's.
+        self.attrs = dict(attrs or {})
+        self.state_inputs = {role: self.DeclareVectorInputPort(f"{role}_state", ARM_STATE_SIZE) for role in ROLES}
+        self.plant_state_input = self.DeclareVectorInputPort("plant_state", num_positions + num_velocities)
+        self.image_inputs = {
+            name: self.DeclareAbstractInputPort(f"{name}_image", Value(ImageRgba8U())) for name in self.camera_names
+        }
+        self.DeclareInitializationPublishEvent(self._start)
+        self.DeclarePeriodicPublishEvent(self.period, 0.0, self._sample)
+        self.clear()
+
+    def clear(self) -> None:
+        """Forgets every sample taken so far."""
+        self._times: list[float] = []
+        self._states: dict[str, list[np.ndarray]] = {role: [] for role in ROLES}
+        self._positions: list[np.ndarray] = []
+        self._images: dict[str, list[np.ndarray]] = {name: [] for name in self.camera_names}
+
+    def _start(self, context) -> EventStatus:
+        self.clear()
+        return EventStatus.Succeeded()
+
+    def _sample(self, context) -> EventStatus:
+        self._times.append(context.get_time())
+        for role, port in self.state_inputs.items():
+            self._states[role].append(np.array(port.Eval(context), dtype=np.float64))
+        self._positions.append(np.array(self.plant_state_input.Eval(context)[: self.num_positions], dtype=np.float64))
+        for name, port in self.image_inputs.items():
+            self._images[name].append(rgb_array(port.Eval(context)))
+        return EventStatus.Succeeded()
+
+    @property
+    def num_samples(self) -> int:
+        return len(self._times)
+
+    @property
+    def sample_times(self) -> np.ndarray:
+        return np.asarray(self._times)
+
+    def episode(self, attrs: dict | None = None) -> Episode:
+        """The samples so far as an :class:`Episode`; ``attrs`` (task, object, seed, success_<stage>, ...)
+        are added to the recorder's own (schema version, rates, configs)."""
+        if not self._times:
+            raise RuntimeError("the recorder holds no samples: simulate the diagram first")
+        leader = np.stack(self._states["leader"])
+        return Episode(
+            follower=np.stack(self._states["follower"]),
+            action=leader.copy(),
+            leader=leader,
+            images={name: np.stack(frames) for name, frames in self._images.items()},
+            attrs={"schema_version": SCHEMA_VERSION, **self.attrs, **(attrs or {})},
+            plant_positions=np.stack(self._positions),
+        )
+
+    def write(self, path: str | Path, attrs: dict | None = None) -> Path:
+        """Writes the samples as one episode file, atomically (see :func:`biact_drake.episodes.write_episode`)."""
+        return write_episode(path, self.episode(attrs))
+
+
+def force_filter_matrices(cutoff_hz: float, period: float) -> tuple[np.ndarray, ...]:
+    """(A, B, C, D) of the discrete first-order low-pass on the τ entries of [follower(15), leader(15)].
+
+    Per τ entry, with a = exp(−2π f_c h): x[n+1] = a·x[n] + (1 − a)·u[n] and the output is
+    y[n] = x[n+1], so the latest sample counts at once (no extra step of delay); θ and ω pass
+    through unchanged. The DC gain is 1 and the lag ≈ 1 / (2π f_c).
+    """
+    size = len(ROLES) * ARM_STATE_SIZE
+    tau = np.array([k * ARM_STATE_SIZE + 2 * NUM_JOINTS + j for k in range(len(ROLES)) for j in range(NUM_JOINTS)])
+    select = np.zeros((len(tau), size))
+    select[np.arange(len(tau)), tau] = 1.0
+    a = math.exp(-2 * math.pi * cutoff_hz * period)
+    A = a * np.eye(len(tau))
+    B = (1 - a) * select
+    C = a * select.T
+    D = np.eye(size) - a * select.T @ select
+    return A, B, C, D
+
+
+def AddEpisodeRecorder(
+    builder: DiagramBuilder,
+    station: Diagram,
+    config: StationConfig,
+    recorder: RecorderConfig | None = None,
+    *,
+    cameras: CameraConfig | None = None,
+    camera_names: Sequence[str] = CAMERA_NAMES,
+) -> EpisodeRecorder:
+    """Adds the recorder (and the force filter) for ``station`` (a :func:`MakeBilateralStation` in ``builder``).
+
+    ``cameras`` is the camera configuration the station was built with (stored in the episodes'
+    attributes); ``camera_names=()`` records no images (e.g. to time the rest).
+    """
+    recorder = recorder or RecorderConfig()
+    recorder.validate()
+    period = 1.0 / recorder.record_rate_hz
+    ratio = period / config.control_period
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise ValueError(
+            f"the record period {period} s must be a whole multiple of the control period {config.control_period} s"
+        )
+    plant = station.GetSubsystemByName("plant")
+    attrs = {
+        "control_rate_hz": 1.0 / config.control_period,
+        "record_rate_hz": recorder.record_rate_hz,
+        "force_filter_cutoff_hz": recorder.force_filter_cutoff_hz,
+        "station_config": yaml_dump_typed(config),
+    }
+    if cameras is not None:
+        attrs["camera_config"] = yaml_dump_typed(cameras)
+    system = builder.AddNamedSystem(
+        "recorder",
+        EpisodeRecorder(
+            plant.num_positions(), plant.num_velocities(), period=period, camera_names=camera_names, attrs=attrs
+        ),
+    )
+    if recorder.force_filter_cutoff_hz > 0:
+        mux = builder.AddNamedSystem("arm_states", Multiplexer([ARM_STATE_SIZE] * len(ROLES)))
+        force_filter = builder.AddNamedSystem(
+            "force_filter",
+            LinearSystem(
+                *force_filter_matrices(recorder.force_filter_cutoff_hz, config.control_period),
+                time_period=config.control_period,
+            ),
+        )
+        demux = builder.AddNamedSystem("filtered_arm_states", Demultiplexer([ARM_STATE_SIZE] * len(ROLES)))
+        for i, role in enumerate(ROLES):
+            builder.Connect(station.GetOutputPort(f"{role}_state"), mux.get_input_port(i))
+            builder.Connect(demux.get_output_port(i), system.state_inputs[role])
+        builder.Connect(mux.get_output_port(), force_filter.get_input_port())
+        builder.Connect(force_filter.get_output_port(), demux.get_input_port())
+    else:
+        for role in ROLES:
+            builder.Connect(station.GetOutputPort(f"{role}_state"), system.state_inputs[role])
+    builder.Connect(station.GetOutputPort("plant_state"), system.plant_state_input)
+    for name in camera_names:
+        builder.Connect(station.GetOutputPort(f"{name}_image"), system.image_inputs[name])
+    return system
+
+
+def teleop_task(scenario: str) -> str:
+    """The episode attribute ``task`` of a recorded teleoperation scenario."""
+    return f"teleop_{scenario}"
+
+
+def BuildTeleopRecording(
+    scenario: str = "free",
+    config: StationConfig | None = None,
+    *,
+    cameras: CameraConfig | None = None,
+    recorder: RecorderConfig | None = None,
+    camera_names: Sequence[str] = CAMERA_NAMES,
+    meshcat=None,
+) -> tuple[Diagram, EpisodeRecorder]:
+    """A teleoperation scenario (:func:`biact_drake.teleop.make_scenario`) with cameras and the recorder."""
+    from biact_drake.teleop import make_scenario  # teleop is a client of the station, like this module
+
+    config = config or StationConfig()
+    config.validate()
+    cameras = cameras or CameraConfig()
+    plan = make_scenario(scenario, config)
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem(
+        "station",
+        MakeBilateralStation(
+            config,
+            operator_plan=plan.plan,
+            scene=plan.scene,
+            meshcat=meshcat,
+            cameras=cameras if camera_names else None,
+        ),
+    )
+    system = AddEpisodeRecorder(
+        builder, station, config, recorder, cameras=cameras if camera_names else None, camera_names=camera_names
+    )
+    diagram = builder.Build()
+    diagram.set_name(f"{teleop_task(scenario)}_recording")
+    return diagram, system
+
+
+def record_teleop(
+    scenario: str = "free",
+    config: StationConfig | None = None,
+    *,
+    cameras: CameraConfig | None = None,
+    recorder: RecorderConfig | None = None,
+    duration: float | None = None,
+    seed: int = 0,
+) -> Episode:
+    """Records one scripted teleoperation demonstration as an episode of ``round(duration · rate)`` steps.
+
+    The first sample is at t = 0, the last at (steps − 1) / rate. ``duration`` defaults to the
+    scenario's. The episode's ``task`` is ``teleop_<scenario>`` and its ``object`` is "none".
+    """
+    from biact_drake.teleop import make_scenario
+
+    config = config or StationConfig()
+    recorder = recorder or RecorderConfig()
+    duration = make_scenario(scenario, config).duration if duration is None else duration
+    steps = round(duration * recorder.record_rate_hz)
+    if steps < 1:
+        raise ValueError(f"duration {duration} s records no step at {recorder.record_rate_hz} Hz")
+    diagram, system = BuildTeleopRecording(scenario, config, cameras=cameras, recorder=recorder)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo((steps - 1) / recorder.record_rate_hz)
+    if system.num_samples != steps:  # pragma: no cover - Drake's event timing changed
+        raise RuntimeError(f"recorded {system.num_samples} steps, expected {steps}")
+    return system.episode({"task": teleop_task(scenario), "object": NO_OBJECT, "seed": seed})
+
+
+def bench_record(
+    config: StationConfig | None = None,
+    *,
+    image_sizes: Sequence[tuple[int, int]] | None = None,
+    duration: float = 2.0,
+) -> dict:
+    """Real-time factor of recording the free teleoperation scenario with both cameras at 100 Hz.
+
+    One run per image size (H, W): the station, the two cameras rendered at every record step,
+    the force filter and the recorder, timed over ``duration`` simulated seconds after a 0.2 s
+    warm-up (which takes the renderer's first-frame set-up). The same run without cameras
+    (recorder only) is the reference. Defaults: the paper's 360×640 and the cpu policy config's
+    training size.
+    """
+    config = config or StationConfig()
+    if image_sizes is None:
+        image_sizes = [(360, 640), _training_image_size()]
+    warmup = 0.2
+
+    def timed(camera_names: Sequence[str], cameras: CameraConfig | None) -> tuple[float, int]:
+        diagram, system = BuildTeleopRecording("free", config, cameras=cameras, camera_names=camera_names)
+        simulator = Simulator(diagram)
+        simulator.Initialize()
+        simulator.AdvanceTo(warmup)
+        start = time.perf_counter()
+        simulator.AdvanceTo(warmup + duration)
+        return duration / (time.perf_counter() - start), system.num_samples
+
+    factors, frame_ms = {}, {}
+    reference, _ = timed((), None)
+    for height, width in image_sizes:
+        factor, _ = timed(CAMERA_NAMES, CameraConfig(height=height, width=width))
+        key = f"{height}x{width}"
+        factors[key] = factor
+        # What recording costs on top of the reference, per record step (both cameras and copies).
+        frame_ms[key] = 1e3 / RecorderConfig().record_rate_hz * (1 / factor - 1 / reference)
+    return {
+        "real_time_factor": factors,
+        "real_time_factor_without_cameras": reference,
+        "camera_pair_ms": frame_ms,
+        "record_rate_hz": RecorderConfig().record_rate_hz,
+        "duration_s": duration,
+    }
+
+
+def _training_image_size() -> tuple[int, int]:
+    """The cpu policy config's image size (H, W), falling back to 96×128 if the config cannot be read."""
+    try:
+        from biact_drake.policy.config import load_policy_config
+    except ImportError:  # the policy package is optional here; its config only names a size
+        return 96, 128
+    policy = load_policy_config("cpu")
+    return policy.image_height, policy.image_width

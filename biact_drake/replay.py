@@ -1,0 +1,115 @@
+"""Replaying a recorded episode: its motion in Meshcat and its two camera streams as one video.
+
+The motion comes from ``/sim/plant_positions``: the episode's scene is rebuilt (from its ``task``
+and ``object`` attributes through :func:`biact_drake.tasks.scene_for`, and its stored station
+config), and the plant is posed sample by sample while Meshcat records an animation. Nothing is
+simulated again.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.systems.framework import DiagramBuilder
+
+from biact_drake.config import StationConfig, load_station_config
+from biact_drake.episodes import CAMERA_NAMES, Episode
+from biact_drake.station import AddStationPlant, SceneHook
+
+# Left to right in the replay video.
+VIDEO_CAMERAS = CAMERA_NAMES
+NO_OBJECT_NAMES = ("", "none")
+
+
+def episode_object(attrs: dict) -> str | None:
+    """The episode's object name, or None for a task without one."""
+    name = str(attrs.get("object", ""))
+    return None if name.lower() in NO_OBJECT_NAMES else name
+
+
+def scene_for_episode(attrs: dict) -> SceneHook | None:
+    """The scene hook the episode was recorded in, from its ``task`` and ``object`` attributes."""
+    from biact_drake.tasks import scene_for
+
+    return scene_for(str(attrs["task"]), episode_object(attrs))
+
+
+def station_config_for_episode(attrs: dict) -> StationConfig:
+    """The station config stored in the episode (``station_config`` YAML), else the default one."""
+    text = attrs.get("station_config")
+    return load_station_config(data=text) if text else StationConfig()
+
+
+def replay_in_meshcat(episode: Episode, meshcat: Meshcat, *, prefix: str = "replay") -> None:
+    """Poses the episode's scene at every recorded sample and leaves the animation in ``meshcat``.
+
+    Afterwards ``meshcat.StaticHtml()`` is a self-contained page that plays the episode.
+    """
+    positions = episode.plant_positions
+    if positions is None:
+        raise ValueError("the episode has no /sim/plant_positions to replay (it was not recorded by the simulator)")
+    config = station_config_for_episode(episode.attrs)
+    builder = DiagramBuilder()
+    plant, scene_graph, _ = AddStationPlant(builder, config, scene_for_episode(episode.attrs))
+    if positions.shape[1] != plant.num_positions():
+        raise ValueError(
+            f"the episode records {positions.shape[1]} plant positions but its rebuilt scene has "
+            f"{plant.num_positions()}: the task's scene changed since it was recorded"
+        )
+    visualizer = MeshcatVisualizer.AddToBuilder(
+        builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, prefix=prefix)
+    )
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    visualizer_context = visualizer.GetMyContextFromRoot(context)
+    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    visualizer.StartRecording()
+    for k, q in enumerate(positions):
+        context.SetTime(k / rate)
+        plant.SetPositions(plant_context, q)
+        visualizer.ForcedPublish(visualizer_context)
+    visualizer.StopRecording()
+    visualizer.PublishRecording()
+
+
+def write_camera_video(episode: Episode, path: str | Path, *, fps: float | None = None) -> Path:
+    """Writes the camera streams side by side (gripper | overhead) as an MP4 ('mp4v') at the record rate."""
+    path = Path(path)
+    if not episode.images:
+        raise ValueError("the episode was read without its images")
+    streams = [episode.images[name] for name in VIDEO_CAMERAS]
+    heights = {frames.shape[1] for frames in streams}
+    if len(heights) != 1:
+        raise ValueError(f"the cameras' image heights differ ({sorted(heights)}): cannot put them side by side")
+    fps = float(episode.attrs.get("record_rate_hz", 100.0)) if fps is None else fps
+    height = streams[0].shape[1]
+    width = sum(frames.shape[2] for frames in streams)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    if not writer.isOpened():
+        raise OSError(f"OpenCV cannot write an mp4v video to {path}")
+    try:
+        for k in range(len(episode)):
+            frame = np.concatenate([frames[k] for frames in streams], axis=1)
+            writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()
+    return path
+
+
+def describe(episode: Episode) -> dict:
+    """A one-line summary of an episode (what ``biact-drake replay`` prints)."""
+    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    return {
+        "task": episode.attrs.get("task"),
+        "object": episode.attrs.get("object"),
+        "steps": len(episode),
+        "seconds": len(episode) / rate,
+        "record_rate_hz": rate,
+        "images": {name: list(frames.shape[1:3]) for name, frames in episode.images.items()},
+        "plant_positions": episode.plant_positions is not None,
+        **{k: v for k, v in episode.attrs.items() if k.startswith("success_")},
+    }

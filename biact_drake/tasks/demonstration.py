@@ -1,0 +1,74 @@
+"""Running one scripted demonstration of a task in the bilateral station."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from biact_drake.config import StationConfig
+from biact_drake.station import MakeBilateralStation
+from biact_drake.tasks import pick_place
+from biact_drake.tasks.objects import OBJECTS, object_body
+
+JUDGE_PERIOD = 0.01  # s: the judges read the true state on the 100 Hz grid
+
+
+@dc.dataclass
+class Demonstration:
+    task: str
+    object_name: str
+    seed: int
+    duration: float
+    stages: dict[str, bool]
+    times: np.ndarray  # 100 Hz
+    object_positions: np.ndarray  # (T, 3), the simulator's truth
+    signals: dict[str, np.ndarray]  # 100 Hz logs by station output name
+    wall_seconds: float
+
+
+def run_pick_place(object_name: str, seed: int = 0, config: StationConfig | None = None, meshcat=None) -> Demonstration:
+    """One scripted pick-and-place demonstration, judged from the simulator's state."""
+    config = config or StationConfig()
+    plan = pick_place.make_pick_place_plan(object_name, seed, config.initial_positions)
+    operator = pick_place.PickPlaceOperator(plan)
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem(
+        "station",
+        MakeBilateralStation(
+            config,
+            operator=operator,
+            scene=pick_place.pick_place_scene(object_name, plan.object_pose),
+            meshcat=meshcat,
+        ),
+    )
+    names = ("plant_state", "follower_state", "leader_state", "hand_torque")
+    loggers = {name: LogVectorOutput(station.GetOutputPort(name), builder, JUDGE_PERIOD) for name in names}
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    start = time.perf_counter()
+    operator_context = operator.GetMyContextFromRoot(simulator.get_context())
+    simulator.AdvanceTo(plan.duration)
+    while not operator.finished(operator_context):  # the operator waited for a grip
+        simulator.AdvanceTo(simulator.get_context().get_time() + 0.05)
+    wall = time.perf_counter() - start
+    duration = simulator.get_context().get_time()
+
+    context = simulator.get_context()
+    signals = {name: log.FindLog(context).data().T.copy() for name, log in loggers.items()}
+    times = loggers["plant_state"].FindLog(context).sample_times()
+    plant = station.GetSubsystemByName("plant")
+    body = object_body(plant, object_name)
+    plant_context = plant.CreateDefaultContext()
+    positions = []
+    for x in signals["plant_state"]:
+        plant.SetPositionsAndVelocities(plant_context, x)
+        positions.append(body.EvalPoseInWorld(plant_context).translation())
+    positions = np.array(positions)
+    stages = pick_place.judge_pick_place(OBJECTS[object_name], times, positions).as_dict()
+    return Demonstration("pick_place", object_name, seed, duration, stages, times, positions, signals, wall)

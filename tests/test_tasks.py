@@ -1,0 +1,113 @@
+"""The pick-and-place task: kinematics, the nine objects, the scripted operator, the judges."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import DiagramBuilder
+
+from biact_drake.config import StationConfig
+from biact_drake.station import FOLLOWER, AddStationPlant
+from biact_drake.tasks.demonstration import run_pick_place
+from biact_drake.tasks.kinematics import PAD_CENTRE, arm_ik, gripper_angle_for_gap
+from biact_drake.tasks.objects import OBJECTS, TRAINED_OBJECTS
+from biact_drake.tasks.pick_place import (
+    CIRCLE_XY,
+    DURATION_RANGE,
+    STAND_XY,
+    judge_pick_place,
+    table_rest_height,
+)
+
+
+def test_ik_matches_the_models_forward_kinematics():
+    config = StationConfig()
+    builder = DiagramBuilder()
+    plant, _, arms = AddStationPlant(builder, config)
+    context = plant.CreateDefaultContext()
+    follower = arms[FOLLOWER]
+    for point, pitch in [
+        ((0.13, -0.1425, 0.05), np.pi / 2),
+        ((0.13, 0.1425, 0.10), np.pi / 2),
+        ((0.2, 0.05, 0.08), 1.2),
+    ]:
+        theta = arm_ik(point, pitch)
+        q = plant.GetPositions(context)
+        follower.set_motor_positions(plant, q, np.append(theta, 1.0))
+        plant.SetPositions(context, q)
+        X_WG = plant.GetFrameByName("link5", follower.instance).CalcPoseInWorld(context)
+        np.testing.assert_allclose(X_WG.multiply([PAD_CENTRE, 0.0, 0.0]), point, atol=1e-9)
+        np.testing.assert_allclose(theta[1:].sum(), pitch, atol=1e-12)
+    with pytest.raises(ValueError, match="out of the arm's reach"):
+        arm_ik((0.5, 0.0, 0.3))
+
+
+def test_the_nine_objects_are_the_papers():
+    assert len(OBJECTS) == 9 and set(TRAINED_OBJECTS) == {"foam_ball", "softball"}
+    assert {name for name, spec in OBJECTS.items() if spec.liquid_fraction > 0} == {"eye_cream_jar", "glue_jar"}
+    softball, table_tennis = OBJECTS["softball"], OBJECTS["table_tennis_ball"]
+    assert (softball.diameter, softball.mass) == (0.066, 0.030)
+    assert softball.stiffness < OBJECTS["foam_ball"].stiffness < table_tennis.stiffness
+
+
+@pytest.mark.parametrize("name", list(OBJECTS))
+def test_the_scripted_operator_picks_and_places_every_object(name):
+    demo = run_pick_place(name, seed=1)
+    assert demo.stages == {"pick": True, "move": True, "place": True}, demo.stages
+
+
+@pytest.fixture(scope="module")
+def trained_demos():
+    return {(name, seed): run_pick_place(name, seed=seed) for name in TRAINED_OBJECTS for seed in (2, 3, 4)}
+
+
+def test_trained_object_demonstrations_last_like_the_papers_and_succeed(trained_demos):
+    for (name, seed), demo in trained_demos.items():
+        assert DURATION_RANGE[0] <= demo.duration <= DURATION_RANGE[1], (name, seed, demo.duration)
+        assert all(demo.stages.values()), (name, seed, demo.stages)
+
+
+def grip_stiffness(demo) -> float:
+    """Follower gripper reaction torque per radian squeezed past first contact, while carried.
+
+    The force channel (τ̂ of the gripper) against how far the fingers closed beyond the
+    object's width: what a hard and a soft object leave in the recording.
+    """
+    follower = demo.signals["follower_state"]
+    carried = demo.object_positions[:, 2] > demo.object_positions[30, 2] + 0.02
+    squeeze = gripper_angle_for_gap(OBJECTS[demo.object_name].diameter) - follower[carried, 4]
+    return float(np.abs(follower[carried, 14]).mean() / max(squeeze.mean(), 1e-4))
+
+
+def test_the_force_channel_differs_between_softball_and_foam_ball(trained_demos):
+    soft = np.mean([grip_stiffness(trained_demos[("softball", s)]) for s in (2, 3, 4)])
+    hard = np.mean([grip_stiffness(trained_demos[("foam_ball", s)]) for s in (2, 3, 4)])
+    assert hard > 3 * soft, (hard, soft)
+
+
+def _trajectory(points, steps=50):
+    """Piecewise-linear object positions through the given points, 100 Hz."""
+    path = np.concatenate([np.linspace(a, b, steps) for a, b in zip(points[:-1], points[1:], strict=True)])
+    return np.arange(len(path)) * 0.01, path
+
+
+def test_judge_accepts_a_placement_and_rejects_drops():
+    spec = OBJECTS["foam_ball"]
+    on_stand = np.array([*STAND_XY, 0.047])
+    lifted = on_stand + [0, 0, 0.06]
+    above_circle = np.array([*CIRCLE_XY, 0.1])
+    in_circle = np.array([*CIRCLE_XY, table_rest_height(spec)])
+    hold = [on_stand] * 2
+    times, path = _trajectory([*hold, lifted, above_circle, in_circle, in_circle])
+    assert judge_pick_place(spec, times, path).as_dict() == {"pick": True, "move": True, "place": True}
+    # Dropped on the way, outside the circle.
+    dropped = np.array([0.13, 0.0, table_rest_height(spec)])
+    times, path = _trajectory([*hold, lifted, dropped, dropped])
+    assert judge_pick_place(spec, times, path).as_dict() == {"pick": True, "move": False, "place": False}
+    # Carried over, but released outside the circle.
+    outside = np.array([CIRCLE_XY[0] + 0.06, CIRCLE_XY[1], table_rest_height(spec)])
+    times, path = _trajectory([*hold, lifted, above_circle, outside, outside])
+    assert judge_pick_place(spec, times, path).as_dict() == {"pick": True, "move": True, "place": False}
+    # Never lifted.
+    times, path = _trajectory([*hold, on_stand])
+    assert judge_pick_place(spec, times, path).as_dict() == {"pick": False, "move": False, "place": False}

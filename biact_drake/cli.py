@@ -144,7 +144,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_bench_record(args: argparse.Namespace) -> int:
     from biact_drake.recorder import bench_record
 
-    result = bench_record(load_station_config(args.config), duration=args.duration)
+    config = load_station_config(args.config)
+    result = bench_record(config, duration=args.duration)
+    if args.workers > 0:
+        from biact_drake.collect import bench_collect
+
+        result.update(bench_collect(config, workers=args.workers, episodes=args.collect_episodes))
     if args.json:
         _print_json(result)
     else:
@@ -154,6 +159,50 @@ def cmd_bench_record(args: argparse.Namespace) -> int:
                 f"two cameras {size:>9} {factor:6.2f}x real time  "
                 f"({result['camera_pair_ms'][size]:.1f} ms per record step for the images)"
             )
+        for workers, rate in result.get("episodes_per_minute", {}).items():
+            print(
+                f"collection, {workers} worker(s): {rate:5.2f} pick-and-place episodes per minute at {result['image_size']}"
+            )
+    return 0
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from biact_drake.collect import collect, plan_collection, summarize
+    from biact_drake.config import CameraConfig, RecorderConfig
+
+    config = load_station_config(args.config)
+    height, width = args.camera_size
+    cameras = CameraConfig(height=height, width=width)
+    objects = [name.strip() for name in args.objects.split(",") if name.strip()]
+    try:
+        jobs = plan_collection(args.task, objects, args.episodes, args.out, args.seed)
+    except ValueError as error:
+        print(f"biact-drake collect: {error}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    summaries = []
+    with tqdm(total=len(jobs), desc=f"{args.task} episodes", unit="ep", file=sys.stderr) as progress:
+        for summary in collect(jobs, config, cameras, RecorderConfig(), workers=args.workers):
+            summaries.append(summary)
+            progress.set_postfix_str(f"{summary.object_name} {'new' if summary.new else 'kept'}")
+            progress.update()
+    result = summarize(sorted(summaries, key=lambda s: s.index), time.perf_counter() - start)
+    result["out"] = str(args.out)
+    if args.json:
+        _print_json(result)
+        return 0
+    d = result["duration_s"]
+    print(f"{result['episodes']} episodes ({result['new_episodes']} new) in {args.out}: {result['steps']} steps")
+    print(f"  durations {d['min']:.2f}-{d['max']:.2f} s (mean {d['mean']:.2f} s)")
+    print("  success " + "  ".join(f"{stage} {rate:.0%}" for stage, rate in result["success"].items()))
+    for name, rates in result["success_by_object"].items():
+        print(f"    {name:18s} " + "  ".join(f"{stage} {rate:.0%}" for stage, rate in rates.items()))
+    if result["episodes_per_minute"]:
+        print(f"  {result['episodes_per_minute']:.1f} new episodes per minute with {args.workers} worker(s)")
     return 0
 
 
@@ -182,6 +231,18 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--json", action="store_true")
     record.set_defaults(func=cmd_record)
 
+    collect = subparsers.add_parser("collect", help="record scripted demonstrations of a task (resumable)")
+    collect.add_argument("--task", choices=("pick_place",), default="pick_place")
+    collect.add_argument("--objects", default="softball,foam_ball", help="comma-separated object names")
+    collect.add_argument("--episodes", type=int, default=50)
+    collect.add_argument("--out", type=Path, required=True, help="directory of episode files")
+    collect.add_argument("--workers", type=int, default=1, help="worker processes")
+    collect.add_argument("--camera-size", type=_parse_image_size, default=(360, 640), help="camera HxW")
+    collect.add_argument("--seed", type=int, default=0)
+    collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
+    collect.add_argument("--json", action="store_true")
+    collect.set_defaults(func=cmd_collect)
+
     replay = subparsers.add_parser("replay", help="replay an episode: Meshcat animation and/or camera video")
     replay.add_argument("episode", type=Path)
     replay.add_argument("--mp4", type=Path, default=None, help="write both camera streams side by side here")
@@ -200,6 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
     record_bench = bench_sub.add_parser("record", help="real-time factor of recording with both cameras at 100 Hz")
     record_bench.add_argument("--duration", type=float, default=2.0, help="simulated seconds per image size")
     record_bench.add_argument("--config", type=Path, default=None)
+    record_bench.add_argument(
+        "--workers", type=int, default=2, help="also time collection with N workers vs 1 (0: skip)"
+    )
+    record_bench.add_argument("--collect-episodes", type=int, default=2, help="episodes per collection timing")
     record_bench.add_argument("--json", action="store_true")
     record_bench.set_defaults(func=cmd_bench_record)
 

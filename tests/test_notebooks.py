@@ -9,7 +9,7 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
-STATION_NOTEBOOKS = ["01_bilateral_teleop.ipynb"]
+STATION_NOTEBOOKS = ["01_bilateral_teleop.ipynb", "02_demonstrations.ipynb"]
 
 
 @pytest.mark.parametrize("name", STATION_NOTEBOOKS)

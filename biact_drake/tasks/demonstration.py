@@ -1,4 +1,4 @@
-"""Running one scripted demonstration of a task in the bilateral station."""
+"""Running one scripted demonstration of a task in the bilateral station, optionally recorded."""
 
 from __future__ import annotations
 
@@ -10,7 +10,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from biact_drake.config import StationConfig
+from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
+from biact_drake.episodes import Episode
+from biact_drake.recorder import AddEpisodeRecorder
 from biact_drake.station import MakeBilateralStation
 from biact_drake.tasks import pick_place
 from biact_drake.tasks.objects import OBJECTS, object_body
@@ -29,11 +31,30 @@ class Demonstration:
     object_positions: np.ndarray  # (T, 3), the simulator's truth
     signals: dict[str, np.ndarray]  # 100 Hz logs by station output name
     wall_seconds: float
+    episode: Episode | None = None  # when recorded
 
 
-def run_pick_place(object_name: str, seed: int = 0, config: StationConfig | None = None, meshcat=None) -> Demonstration:
-    """One scripted pick-and-place demonstration, judged from the simulator's state."""
+def run_pick_place(
+    object_name: str,
+    seed: int = 0,
+    config: StationConfig | None = None,
+    *,
+    record: bool = False,
+    cameras: CameraConfig | None = None,
+    recorder: RecorderConfig | None = None,
+    meshcat=None,
+) -> Demonstration:
+    """One scripted pick-and-place demonstration, judged from the simulator's state.
+
+    With ``record``, the demonstration is also recorded with both cameras (``cameras``, the
+    paper's 360×640 by default) and returned as ``.episode``, whose attributes carry the task,
+    object, seed, duration and ``success_<stage>`` of each stage.
+    """
     config = config or StationConfig()
+    if record and cameras is None:
+        cameras = CameraConfig()
+    if object_name not in OBJECTS:
+        raise ValueError(f"unknown object {object_name!r}; the objects are {', '.join(OBJECTS)}")
     plan = pick_place.make_pick_place_plan(object_name, seed, config.initial_positions)
     operator = pick_place.PickPlaceOperator(plan)
     builder = DiagramBuilder()
@@ -44,10 +65,14 @@ def run_pick_place(object_name: str, seed: int = 0, config: StationConfig | None
             operator=operator,
             scene=pick_place.pick_place_scene(object_name, plan.object_pose),
             meshcat=meshcat,
+            cameras=cameras if record else None,
         ),
     )
     names = ("plant_state", "follower_state", "leader_state", "hand_torque")
     loggers = {name: LogVectorOutput(station.GetOutputPort(name), builder, JUDGE_PERIOD) for name in names}
+    episode_recorder = None
+    if record:
+        episode_recorder = AddEpisodeRecorder(builder, station, config, recorder, cameras=cameras)
     diagram = builder.Build()
     simulator = Simulator(diagram)
     simulator.Initialize()
@@ -71,4 +96,9 @@ def run_pick_place(object_name: str, seed: int = 0, config: StationConfig | None
         positions.append(body.EvalPoseInWorld(plant_context).translation())
     positions = np.array(positions)
     stages = pick_place.judge_pick_place(OBJECTS[object_name], times, positions).as_dict()
-    return Demonstration("pick_place", object_name, seed, duration, stages, times, positions, signals, wall)
+    episode = None
+    if episode_recorder is not None:
+        attrs = {"task": "pick_place", "object": object_name, "seed": seed, "duration_s": duration}
+        attrs.update({f"success_{stage}": ok for stage, ok in stages.items()})
+        episode = episode_recorder.episode(attrs)
+    return Demonstration("pick_place", object_name, seed, duration, stages, times, positions, signals, wall, episode)

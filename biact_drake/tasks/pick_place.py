@@ -112,7 +112,9 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> PickPlacePlan:
     object_pose = RigidTransform(RollPitchYaw(0, 0, yaw), [*object_xy, rest_height_on_stand(spec) + 0.001])
     grasp_z = rest_height_on_stand(spec) + grasp_offset(spec) + rng.uniform(-0.002, 0.003)
     release_z = max(table_rest_height(spec) + grasp_offset(spec) + rng.uniform(0.005, 0.009), PAD_HALF_LENGTH + 0.004)
-    hover = rng.uniform(0.05, 0.07)
+    # Hover with the pads' tips 1.2-3.2 cm above the object's top before descending onto it.
+    top_above_grip = (spec.height / 2 if spec.shape == "cylinder" else spec.diameter / 2) - grasp_offset(spec)
+    hover = top_above_grip + PAD_HALF_LENGTH + rng.uniform(0.012, 0.032)
     lift = rng.uniform(0.05, 0.07)
     gripper_open = gripper_angle_for_gap(spec.diameter + rng.uniform(0.010, 0.014))
     place_xy = CIRCLE_XY + rng.uniform(-0.004, 0.004, size=2)

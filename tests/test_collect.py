@@ -1,0 +1,65 @@
+"""Recorded pick-and-place demonstrations: files, resume, the summary, and what the cameras see."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from biact_drake.collect import collect, plan_collection, summarize
+from biact_drake.config import CameraConfig, StationConfig
+from biact_drake.episodes import EpisodeFormatError, read_episode
+from biact_drake.tasks.pick_place import DURATION_RANGE
+
+CAMERAS = CameraConfig(height=96, width=128)
+
+
+@pytest.fixture(scope="module")
+def collection(tmp_path_factory):
+    out = tmp_path_factory.mktemp("episodes")
+    jobs = plan_collection("pick_place", ["softball", "foam_ball"], 2, out)
+    summaries = list(collect(jobs, StationConfig(), CAMERAS))
+    return out, jobs, summaries
+
+
+def test_collected_episodes_succeed_and_last_like_the_papers(collection):
+    out, jobs, summaries = collection
+    summary = summarize(summaries, 1.0)
+    assert summary["episodes"] == summary["new_episodes"] == 2
+    assert summary["success"] == {"pick": 1.0, "move": 1.0, "place": 1.0}
+    for s in summaries:
+        assert DURATION_RANGE[0] <= s.duration <= DURATION_RANGE[1]
+        assert s.steps == pytest.approx(s.duration * 100, abs=2)
+    episode = read_episode(jobs[0].path)
+    assert episode.attrs["task"] == "pick_place" and episode.attrs["object"] == "softball"
+    assert episode.attrs["success_place"]
+    assert episode.images["gripper"].shape == (len(episode), 96, 128, 3)
+
+
+def test_collection_resumes_and_redoes_a_cut_off_file(collection):
+    out, jobs, _ = collection
+    again = list(collect(jobs, StationConfig(), CAMERAS))
+    assert not any(s.new for s in again)  # both kept
+    data = jobs[1].path.read_bytes()
+    jobs[1].path.write_bytes(data[: len(data) // 2])  # cut off mid-write
+    with pytest.raises(EpisodeFormatError):
+        read_episode(jobs[1].path)
+    redone = {s.index: s for s in collect(jobs, StationConfig(), CAMERAS)}
+    assert not redone[0].new and redone[1].new
+    assert read_episode(jobs[1].path).attrs["object"] == "foam_ball"
+
+
+def test_cameras_see_the_scene_and_the_held_object(collection):
+    _, jobs, _ = collection
+    episode = read_episode(jobs[0].path)  # the softball
+    for name, frames in episode.images.items():
+        assert frames.std() > 10, name  # not blank
+    gripper = episode.images["gripper"].astype(float)
+    h, w = gripper.shape[1:3]
+    centre = gripper[:, h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
+    carried = episode.plant_positions is not None
+    assert carried
+    # Before the approach the object is far below the wrist camera; while it is carried it sits
+    # between the fingers, in the middle of the picture.
+    before = centre[50].mean(axis=2)
+    during = centre[int(5.0 * 100)].mean(axis=2)
+    assert np.abs(during - before).mean() > 15

@@ -20,7 +20,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, Multiplexer, Saturation
 
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, ControllerConfig, NominalModelConfig
-from biact_drake.observers import discrete_affine_system, linear_map, update_count
+from biact_drake.observers import linear_map, sample_and_hold, update_count
 
 # One arm's row of ArmObserver's ``estimates``: [θ, ω̂, τ̂_res, τ̂_dis].
 ESTIMATE_SIZE = ARM_STATE_SIZE + NUM_JOINTS
@@ -102,17 +102,7 @@ class BilateralController(Diagram):
         builder = DiagramBuilder()
         law_gain = builder.AddNamedSystem("law", MatrixGain(linear_map(law, input_size) / nominal.torque_constant))
         saturation = builder.AddNamedSystem("current_limit", Saturation(-limit, limit))
-        latch = builder.AddNamedSystem(
-            "latch",
-            discrete_affine_system(
-                lambda x, u: np.concatenate([u, [x[n] + 1.0]]),
-                lambda x, u: x[:n],
-                n + 1,
-                n,
-                period,
-                np.concatenate([current0, [0.0]]),
-            ),
-        )
+        latch = builder.AddNamedSystem("latch", sample_and_hold(n, period, current0, counted=True))
         builder.Connect(law_gain.get_output_port(), saturation.get_input_port())
         builder.Connect(saturation.get_output_port(), latch.get_input_port())
         if autonomous:

@@ -129,6 +129,10 @@ class ObserverConfig(_Validated):
     disturbance_observer: bool = True
     # The RFOB subtracts τ_grav(θ) of the nominal model; off only to show what breaks.
     gravity_compensation: bool = True
+    # How often τ_grav(θ) is recomputed, s (0: every control step). Gravity changes slowly: in
+    # 10 ms it moves < 5 mN·m at the arm's fastest motions here, far below the estimates' jitter
+    # (0.04-0.3 N·m), and recomputing it every 1 ms costs ≈ 10 µs per step (see the README).
+    gravity_update_period: float = 0.01
     # The RFOB subtracts the nominal friction τ_fric(ω̂).
     friction_compensation: bool = True
 
@@ -136,6 +140,7 @@ class ObserverConfig(_Validated):
         _scalar("observer.velocity_cutoff", self.velocity_cutoff, positive=True)
         _scalar("observer.dob_cutoff", self.dob_cutoff, positive=True)
         _scalar("observer.rfob_cutoff", self.rfob_cutoff, positive=True)
+        _scalar("observer.gravity_update_period", self.gravity_update_period, nonnegative=True)
 
 
 @dc.dataclass

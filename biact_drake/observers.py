@@ -90,6 +90,23 @@ def discrete_affine_system(
     return system
 
 
+def sample_and_hold(size: int, period: float, initial, *, counted: bool = False) -> AffineSystem:
+    """A zero-order hold with a given initial value: samples its input every ``period`` and holds it.
+
+    With ``counted``, one more state element counts the samples (see :func:`update_count`).
+    """
+    if counted:
+        return discrete_affine_system(
+            lambda x, u: np.concatenate([u, [x[size] + 1.0]]),
+            lambda x, u: x[:size],
+            size + 1,
+            size,
+            period,
+            np.concatenate([np.asarray(initial, dtype=float), [0.0]]),
+        )
+    return discrete_affine_system(lambda x, u: u, lambda x, u: x, size, size, period, initial)
+
+
 def update_count(system, root_context: Context) -> int:
     """How many periodic updates a block built by :func:`discrete_affine_system` with a counter
     (its last state element) has made."""
@@ -129,10 +146,14 @@ class NominalArmModel:
         # transpose maps joint forces back to motor torques.
         self.motor_to_joint = np.hstack([arm.motor_to_velocity for arm in self.arms])  # (nq, 5N)
 
+    def gravity_generalized(self, motor_angles: np.ndarray) -> np.ndarray:
+        """The nominal plant's generalized forces that hold it against gravity (InverseDynamics')."""
+        self.plant.SetPositions(self.context, self.motor_to_joint @ np.asarray(motor_angles, dtype=float))
+        return -self.plant.CalcGravityGeneralizedForces(self.context)
+
     def gravity_torque(self, motor_angles: np.ndarray) -> np.ndarray:
         """τ_grav(θ): motor torques (5 per arm) that hold the arms still against gravity."""
-        self.plant.SetPositions(self.context, self.motor_to_joint @ np.asarray(motor_angles, dtype=float))
-        return -self.motor_to_joint.T @ self.plant.CalcGravityGeneralizedForces(self.context)
+        return self.motor_to_joint.T @ self.gravity_generalized(motor_angles)
 
 
 class ArmObserver(Diagram):
@@ -283,7 +304,19 @@ class ArmObserver(Diagram):
         builder.Connect(friction_ramp.get_output_port(), nominal_state.get_input_port())
         builder.Connect(nominal_state.get_output_port(), gravity.get_input_port_estimated_state())
         builder.Connect(friction_ramp.get_output_port(), force_inputs.get_input_port(0))
-        builder.Connect(gravity.get_output_port_generalized_force(), force_inputs.get_input_port(1))
+        if observer.gravity_update_period > 0:
+            # Sample the nominal gravity at its own (slower) rate: InverseDynamics then runs only
+            # at the samples, not whenever the 1 kHz observers read it.
+            gravity_hold = builder.AddNamedSystem(
+                "nominal_gravity_hold",
+                sample_and_hold(
+                    nominal_nv, observer.gravity_update_period, self.nominal_model.gravity_generalized(theta0)
+                ),
+            )
+            builder.Connect(gravity.get_output_port_generalized_force(), gravity_hold.get_input_port())
+            builder.Connect(gravity_hold.get_output_port(), force_inputs.get_input_port(1))
+        else:
+            builder.Connect(gravity.get_output_port_generalized_force(), force_inputs.get_input_port(1))
         builder.Connect(force_inputs.get_output_port(), force.get_input_port())
         builder.ExportInput(encoder_counts.get_input_port(), "plant_state")
         builder.ExportInput(force_inputs.get_input_port(2), "current")

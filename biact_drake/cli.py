@@ -177,7 +177,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
     config = load_station_config(args.config)
     height, width = args.camera_size
     cameras = CameraConfig(height=height, width=width)
-    objects = [name.strip() for name in args.objects.split(",") if name.strip()]
+    default_objects = "foam_ball" if args.task == "drawer" else "softball,foam_ball"
+    objects = [name.strip() for name in (args.objects or default_objects).split(",") if name.strip()]
     try:
         jobs = plan_collection(args.task, objects, args.episodes, args.out, args.seed)
     except ValueError as error:
@@ -232,8 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
     record.set_defaults(func=cmd_record)
 
     collect = subparsers.add_parser("collect", help="record scripted demonstrations of a task (resumable)")
-    collect.add_argument("--task", choices=("pick_place",), default="pick_place")
-    collect.add_argument("--objects", default="softball,foam_ball", help="comma-separated object names")
+    collect.add_argument("--task", choices=("pick_place", "drawer"), default="pick_place")
+    collect.add_argument(
+        "--objects", default=None, help="comma-separated object names (default: softball,foam_ball; drawer: foam_ball)"
+    )
     collect.add_argument("--episodes", type=int, default=50)
     collect.add_argument("--out", type=Path, required=True, help="directory of episode files")
     collect.add_argument("--workers", type=int, default=1, help="worker processes")

@@ -19,6 +19,7 @@ import numpy as np
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import EpisodeFormatError, open_episode, write_episode
 from biact_drake.tasks import TASKS
+from biact_drake.tasks.drawer import STAGES as DRAWER_STAGES
 from biact_drake.tasks.objects import OBJECTS
 from biact_drake.tasks.pick_place import STAGES
 
@@ -75,10 +76,12 @@ def existing_summary(job: EpisodeJob) -> EpisodeSummary | None:
 
 def _record(args: tuple[EpisodeJob, StationConfig, CameraConfig, RecorderConfig]) -> EpisodeSummary:
     job, config, cameras, recorder = args
-    from biact_drake.tasks.demonstration import run_pick_place
+    from biact_drake.tasks.demonstration import run_demonstration
 
     start = time.perf_counter()
-    demo = run_pick_place(job.object_name, job.seed, config, record=True, cameras=cameras, recorder=recorder)
+    demo = run_demonstration(
+        job.task, job.object_name, job.seed, config, record=True, cameras=cameras, recorder=recorder
+    )
     write_episode(job.path, demo.episode)
     return EpisodeSummary(
         job.index, job.object_name, len(demo.episode), demo.duration, demo.stages, time.perf_counter() - start, True
@@ -115,7 +118,8 @@ def collect(
 def summarize(summaries: Sequence[EpisodeSummary], wall_seconds: float) -> dict:
     """Totals of a collection: episodes, steps, durations and per-stage success of the demonstrations."""
     found = {stage for s in summaries for stage in s.stages}
-    stages = [stage for stage in STAGES if stage in found] + sorted(found - set(STAGES))
+    order = list(DRAWER_STAGES) + [stage for stage in STAGES if stage not in DRAWER_STAGES]
+    stages = [stage for stage in order if stage in found] + sorted(found - set(order))
     durations = np.array([s.duration for s in summaries])
     new = [s for s in summaries if s.new]
     by_object = {}

@@ -115,6 +115,7 @@ def MakeBilateralStation(
     scene: SceneHook | None = None,
     meshcat: Meshcat | None = None,
     disturbance_input: bool = False,
+    scene_forces: Callable[[MultibodyPlant], System] | None = None,
     cameras: CameraConfig | None = None,
 ) -> Diagram:
     """Builds the teleoperation diagram; returns it (named "bilateral_station").
@@ -125,7 +126,9 @@ def MakeBilateralStation(
     Neither means no operator input: the hand is off the leader. With
     ``disturbance_input``, the diagram has an input port ``disturbance_torque`` (10, motor side,
     [leader, follower], N·m) of torques applied to the joints besides the motors and the hand,
-    e.g. to push on an arm in an experiment.
+    e.g. to push on an arm in an experiment. ``scene_forces(plant)`` builds a system (named
+    "scene_forces") with a ``plant_state`` input and a ``generalized_force`` output (nv) that acts
+    on the scene's own joints, e.g. a drawer that jams once it has derailed.
 
     Exported outputs: ``leader_state``, ``follower_state`` (15 each, [θ, ω̂, τ̂_res]),
     ``leader_disturbance``, ``follower_disturbance`` (τ̂_dis), ``current`` (10, [leader,
@@ -188,16 +191,26 @@ def MakeBilateralStation(
         builder.Connect(hand.hand_torque_output, operator.GetInputPort("hand_torque"))
     builder.Connect(operator.get_output_port(0), hand.hand_target_input)
     builder.Connect(plant.get_state_output_port(), hand.plant_state_input)
+    # Generalized forces besides the motors: the hand, and optionally disturbances and the scene's.
+    applied_forces = [hand.applied_force_output]
     if disturbance_input:
         to_generalized = np.hstack([arms[role].motor_to_generalized_force() for role in ARM_ROLES])
         disturbance = builder.AddNamedSystem("disturbance_to_generalized", MatrixGain(to_generalized))
-        applied = builder.AddNamedSystem("applied_forces", Adder(2, plant.num_velocities()))
-        builder.Connect(hand.applied_force_output, applied.get_input_port(0))
-        builder.Connect(disturbance.get_output_port(), applied.get_input_port(1))
-        builder.Connect(applied.get_output_port(), plant.get_applied_generalized_force_input_port())
         builder.ExportInput(disturbance.get_input_port(), "disturbance_torque")
-    else:
+        applied_forces.append(disturbance.get_output_port())
+    if scene_forces is not None:
+        forces = scene_forces(plant)
+        forces.set_name("scene_forces")
+        builder.AddSystem(forces)
+        builder.Connect(plant.get_state_output_port(), forces.GetInputPort("plant_state"))
+        applied_forces.append(forces.GetOutputPort("generalized_force"))
+    if len(applied_forces) == 1:
         builder.Connect(hand.applied_force_output, plant.get_applied_generalized_force_input_port())
+    else:
+        applied = builder.AddNamedSystem("applied_forces", Adder(len(applied_forces), plant.num_velocities()))
+        for k, port in enumerate(applied_forces):
+            builder.Connect(port, applied.get_input_port(k))
+        builder.Connect(applied.get_output_port(), plant.get_applied_generalized_force_input_port())
 
     # The simulator's contact torque on the follower, motor side (ground truth for tests and logs).
     follower = arms[FOLLOWER]

@@ -111,3 +111,36 @@ def test_judge_accepts_a_placement_and_rejects_drops():
     # Never lifted.
     times, path = _trajectory([*hold, on_stand])
     assert judge_pick_place(spec, times, path).as_dict() == {"pick": False, "move": False, "place": False}
+
+
+# ---------------------------------------------------------------------------------------------
+# Put-in-drawer
+
+
+def test_the_scripted_operator_completes_all_five_drawer_stages():
+    from biact_drake.tasks.demonstration import run_demonstration
+    from biact_drake.tasks.drawer import DURATION_RANGE as DRAWER_DURATIONS
+
+    demo = run_demonstration("drawer", "foam_ball", seed=1)
+    assert demo.stages == {"open": True, "pick": True, "move": True, "place": True, "close": True}, demo.stages
+    assert DRAWER_DURATIONS[0] <= demo.duration <= DRAWER_DURATIONS[1], demo.duration
+
+
+def test_an_over_opened_drawer_derails_and_cannot_be_closed():
+    from biact_drake.tasks.demonstration import run_demonstration
+    from biact_drake.tasks.drawer import DERAIL_OPENING, make_drawer_plan
+
+    plan = make_drawer_plan("foam_ball", 1, StationConfig().initial_positions, opening=0.115)
+    demo = run_demonstration("drawer", "foam_ball", seed=1, plan=plan)
+    assert not demo.stages["open"] and not demo.stages["close"], demo.stages
+    openings = demo.signals["plant_state"][:, _slide_index()]
+    assert openings.max() > DERAIL_OPENING
+    assert openings[-1] > 0.05  # pushed on, it stays out
+
+
+def _slide_index() -> int:
+    from biact_drake.tasks.drawer import drawer_scene
+
+    builder = DiagramBuilder()
+    plant, _, _ = AddStationPlant(builder, StationConfig(), drawer_scene("foam_ball"))
+    return plant.GetJointByName("slide").position_start()

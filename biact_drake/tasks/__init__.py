@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from biact_drake.station import SceneHook
 
-TASKS = ("pick_place",)
+TASKS = ("pick_place", "drawer")
 
 
 def scene_for(task: str, object_name: str | None = None) -> SceneHook | None:
@@ -15,6 +15,10 @@ def scene_for(task: str, object_name: str | None = None) -> SceneHook | None:
         if object_name is None:
             raise ValueError("the pick_place task needs an object name")
         return pick_place_scene(object_name)
+    if task == "drawer":
+        from biact_drake.tasks.drawer import DEFAULT_OBJECT, drawer_scene
+
+        return drawer_scene(object_name or DEFAULT_OBJECT)
     if task.startswith("teleop_"):  # recordings of the teleoperation scenarios
         from biact_drake.config import StationConfig
         from biact_drake.teleop import make_scenario

@@ -14,7 +14,8 @@ from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import Episode
 from biact_drake.recorder import AddEpisodeRecorder
 from biact_drake.station import MakeBilateralStation
-from biact_drake.tasks import pick_place
+from biact_drake.tasks import drawer, pick_place
+from biact_drake.tasks.grasping import GraspPlan, ScriptedGraspOperator
 from biact_drake.tasks.objects import OBJECTS, object_body
 
 JUDGE_PERIOD = 0.01  # s: the judges read the true state on the 100 Hz grid
@@ -34,8 +35,14 @@ class Demonstration:
     episode: Episode | None = None  # when recorded
 
 
-def run_pick_place(
-    object_name: str,
+def run_pick_place(object_name: str, seed: int = 0, config: StationConfig | None = None, **kwargs) -> Demonstration:
+    """One scripted pick-and-place demonstration (see :func:`run_demonstration`)."""
+    return run_demonstration("pick_place", object_name, seed, config, **kwargs)
+
+
+def run_demonstration(
+    task: str,
+    object_name: str | None = None,
     seed: int = 0,
     config: StationConfig | None = None,
     *,
@@ -43,36 +50,45 @@ def run_pick_place(
     cameras: CameraConfig | None = None,
     recorder: RecorderConfig | None = None,
     meshcat=None,
+    plan: GraspPlan | None = None,
 ) -> Demonstration:
-    """One scripted pick-and-place demonstration, judged from the simulator's state.
+    """One scripted demonstration of ``task``, judged from the simulator's state.
+
+    ``plan`` replaces the task's scripted plan for ``seed`` (e.g. one that over-opens the drawer).
 
     With ``record``, the demonstration is also recorded with both cameras (``cameras``, the
     paper's 360×640 by default) and returned as ``.episode``, whose attributes carry the task,
     object, seed, duration and ``success_<stage>`` of each stage.
     """
     config = config or StationConfig()
+    if task == "pick_place":
+        object_name = object_name or "softball"
+        plan = plan or pick_place.make_pick_place_plan(object_name, seed, config.initial_positions)
+        scene, scene_forces = pick_place.pick_place_scene(object_name, plan.object_pose), None
+    elif task == "drawer":
+        object_name = object_name or drawer.DEFAULT_OBJECT
+        plan = plan or drawer.make_drawer_plan(object_name, seed, config.initial_positions)
+        scene, scene_forces = drawer.drawer_scene(object_name, plan.object_pose), drawer.DrawerRails
+    else:
+        raise ValueError(f"unknown task {task!r}; the tasks are pick_place, drawer")
     if record and cameras is None:
         cameras = CameraConfig()
-    if object_name not in OBJECTS:
-        raise ValueError(f"unknown object {object_name!r}; the objects are {', '.join(OBJECTS)}")
-    plan = pick_place.make_pick_place_plan(object_name, seed, config.initial_positions)
-    operator = pick_place.PickPlaceOperator(plan)
+    operator = ScriptedGraspOperator(plan)
     builder = DiagramBuilder()
     station = builder.AddNamedSystem(
         "station",
         MakeBilateralStation(
             config,
             operator=operator,
-            scene=pick_place.pick_place_scene(object_name, plan.object_pose),
+            scene=scene,
+            scene_forces=scene_forces,
             meshcat=meshcat,
             cameras=cameras if record else None,
         ),
     )
     names = ("plant_state", "follower_state", "leader_state", "hand_torque")
     loggers = {name: LogVectorOutput(station.GetOutputPort(name), builder, JUDGE_PERIOD) for name in names}
-    episode_recorder = None
-    if record:
-        episode_recorder = AddEpisodeRecorder(builder, station, config, recorder, cameras=cameras)
+    episode_recorder = AddEpisodeRecorder(builder, station, config, recorder, cameras=cameras) if record else None
     diagram = builder.Build()
     simulator = Simulator(diagram)
     simulator.Initialize()
@@ -95,10 +111,18 @@ def run_pick_place(
         plant.SetPositionsAndVelocities(plant_context, x)
         positions.append(body.EvalPoseInWorld(plant_context).translation())
     positions = np.array(positions)
-    stages = pick_place.judge_pick_place(OBJECTS[object_name], times, positions).as_dict()
+    spec = OBJECTS[object_name]
+    if task == "pick_place":
+        stages = pick_place.judge_pick_place(spec, times, positions).as_dict()
+    else:
+        slide = plant.GetJointByName("slide", plant.GetModelInstanceByName("drawer"))
+        openings = signals["plant_state"][:, slide.position_start()]
+        rails = station.GetSubsystemByName("scene_forces")
+        derailed = rails.derailed(rails.GetMyContextFromRoot(context))
+        stages = drawer.judge_drawer(spec, openings, positions, derailed).as_dict()
     episode = None
     if episode_recorder is not None:
-        attrs = {"task": "pick_place", "object": object_name, "seed": seed, "duration_s": duration}
+        attrs = {"task": task, "object": object_name, "seed": seed, "duration_s": duration}
         attrs.update({f"success_{stage}": ok for stage, ok in stages.items()})
         episode = episode_recorder.episode(attrs)
-    return Demonstration("pick_place", object_name, seed, duration, stages, times, positions, signals, wall, episode)
+    return Demonstration(task, object_name, seed, duration, stages, times, positions, signals, wall, episode)

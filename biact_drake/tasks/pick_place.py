@@ -3,10 +3,10 @@
 Layout (follower base frame = world, metres): the pick stand at STAND_XY and the place circle
 at CIRCLE_XY, 0.285 m apart, both within the reach of a gripper pointing down.
 
-The operator acts only through the leader (the hand's spring-damper, :mod:`biact_drake.operator`):
-it moves the arm along a Cartesian plan turned into joint targets by closed-form IK, and it
-closes the gripper until it *feels* enough reaction torque through the leader's gripper, then
-holds that grip. A soft object is squeezed further before that happens, so the demonstrations
+The operator (:class:`~biact_drake.tasks.grasping.ScriptedGraspOperator`) acts only through the
+leader (the hand's spring-damper, :mod:`biact_drake.operator`): it moves the arm along a
+Cartesian plan turned into joint targets by closed-form IK, and it closes the gripper until it
+*feels* enough reaction torque through the leader's gripper, then holds that grip. A soft object is squeezed further before that happens, so the demonstrations
 carry the object's hardness in the force channel.
 """
 
@@ -18,11 +18,10 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import LeafSystem
 
-from biact_drake.config import NUM_JOINTS
-from biact_drake.operator import WaypointPlan, minimum_jerk
+from biact_drake.operator import WaypointPlan
 from biact_drake.resources import model_url
+from biact_drake.tasks.grasping import Grasp, GraspPlan
 from biact_drake.tasks.kinematics import gripper_angle_for_gap, reachable_ik
 from biact_drake.tasks.objects import OBJECTS, ObjectSpec, add_object, object_body
 
@@ -77,29 +76,12 @@ def pick_place_scene(object_name: str, pose: RigidTransform | None = None):
     return scene
 
 
-@dc.dataclass(frozen=True)
-class PickPlacePlan:
-    """One demonstration's script: the arm's joint plan and the grip's timing and feel."""
-
-    object_name: str
-    arm: WaypointPlan  # all five joints; the gripper column is the open/close schedule
-    close_start: float  # s: the gripper starts closing
-    close_end: float  # s: the lift starts here, or as soon after as the grip is felt
-    open_start: float  # s: the gripper starts opening
-    open_duration: float
-    gripper_open: float  # rad
-    close_rate: float  # rad/s while closing
-    grip_torque: float  # N·m felt on the leader's gripper that ends the closing
-    object_pose: RigidTransform  # where the object starts (jittered)
-    duration: float
-
-
-def make_pick_place_plan(object_name: str, seed: int, home) -> PickPlacePlan:
+def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
     """A demonstration with human-like variation: timing, path, grip and object pose."""
     spec = OBJECTS[object_name]
     rng = np.random.default_rng(seed)
     home = np.asarray(home, dtype=float)
-    # Leave room for the operator to wait a moment for a grip (PickPlaceOperator.MAX_WAIT).
+    # Leave room for the operator to wait a moment for a grip (ScriptedGraspOperator.MAX_WAIT).
     total = rng.uniform(DURATION_RANGE[0] + 0.05, DURATION_RANGE[1] - 0.45)
     start = 0.2
     nominal = np.array([1.3, 0.8, 1.2, 0.7, 1.6, 0.8, 0.5, 0.5, 1.0])  # approach … home
@@ -140,95 +122,21 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> PickPlacePlan:
     points[1][-1] = gripper_open
     points[-1][-1] = g_home
     arm = WaypointPlan(times, points)
-    return PickPlacePlan(
-        object_name=object_name,
-        arm=arm,
+    grasp = Grasp(
         close_start=float(times[2]),
         close_end=float(times[3]),
         open_start=float(times[6]),
         open_duration=float(phases[6]),
         gripper_open=float(gripper_open),
-        # Fast enough to close the expected gap in the planned time (a person knows the size).
-        close_rate=float(np.clip((gripper_open - gripper_angle_for_gap(spec.diameter) + 0.3) / 0.7, 0.6, 1.8)),
+        close_rate=closing_rate_for(gripper_open, spec.diameter),
         grip_torque=float(rng.uniform(0.06, 0.08)),
-        object_pose=object_pose,
-        duration=float(times[-1]),
     )
+    return GraspPlan(arm, (grasp,), float(times[-1]), object_name, object_pose)
 
 
-class PickPlaceOperator(LeafSystem):
-    """The scripted operator of one pick-and-place demonstration, updated at 100 Hz.
-
-    The arm joints follow the plan; the gripper closes at ``close_rate`` (eased in over
-    ``EASE_IN`` s) from ``close_start`` until the closing torque the hand feels on the leader's
-    gripper, smoothed over ``FEEL_TIME_CONSTANT`` s as a hand would, reaches ``grip_torque``;
-    it then holds that grip until ``open_start``, when it opens again. If the grip is not felt
-    by ``close_end`` the operator waits for it (up to ``MAX_WAIT``) before lifting: the plan's
-    clock pauses, so a demonstration can run a little longer than its plan.
-
-    .. pydrake_system::
-
-        name: PickPlaceOperator
-        input_ports:
-        - hand_torque
-        output_ports:
-        - hand_target
-
-    ``hand_torque`` is the hand's torque on the leader's motors (what the operator feels);
-    ``hand_target`` is [θ* (5), ω* (5)], latched at the last update.
-    """
-
-    EASE_IN = 0.4  # s
-    FEEL_TIME_CONSTANT = 0.05  # s
-    MAX_WAIT = 1.5  # s
-
-    def __init__(self, plan: PickPlacePlan, period: float = 0.01):
-        super().__init__()
-        self.plan = plan
-        self._period = period
-        self._target = self.DeclareDiscreteState(np.concatenate(plan.arm.target(0.0)))
-        # [gripper command, 1 once the grip is felt, gripper angle when the opening began,
-        #  smoothed closing torque felt, seconds waited for the grip]
-        self._grip = self.DeclareDiscreteState(np.array([plan.gripper_open, 0.0, plan.gripper_open, 0.0, 0.0]))
-        self.hand_torque_input = self.DeclareVectorInputPort("hand_torque", NUM_JOINTS)
-        self.DeclareStateOutputPort("hand_target", self._target)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-
-    def grip_felt(self, context) -> bool:
-        return bool(context.get_discrete_state(self._grip).value()[1])
-
-    def finished(self, context) -> bool:
-        """The plan (with any waiting) has run to its end."""
-        return context.get_time() - context.get_discrete_state(self._grip).value()[4] >= self.plan.duration
-
-    def _update(self, context, discrete_state):
-        plan = self.plan
-        grip = discrete_state.get_mutable_value(self._grip)
-        command, felt, opened_from, feeling, waited = grip
-        t = context.get_time() + 0.5 * self._period - waited  # plan time; the held target is mid-period
-        if not felt and plan.close_end <= t < plan.open_start and waited < self.MAX_WAIT:
-            waited += self._period
-            t -= self._period
-        position, rate = plan.arm.target(t)
-        if t >= plan.close_start and t < plan.open_start:
-            closing_torque = -self.hand_torque_input.Eval(context)[-1]
-            feeling += (closing_torque - feeling) * self._period / self.FEEL_TIME_CONSTANT
-            # While the fingers speed up the hand feels their inertia, not the object: judge
-            # the feel once they close at a steady rate.
-            if not felt and t > plan.close_start + self.EASE_IN and feeling >= plan.grip_torque:
-                felt = 1.0
-            closing_rate = 0.0 if felt else plan.close_rate * min(1.0, (t - plan.close_start) / self.EASE_IN)
-            command = max(command - closing_rate * self._period, 0.0)
-            opened_from = command
-            position[-1], rate[-1] = command, -closing_rate
-        elif t >= plan.open_start:
-            blend, blend_rate = minimum_jerk((t - plan.open_start) / plan.open_duration)
-            span = plan.gripper_open - opened_from
-            open_end = plan.open_start + plan.open_duration
-            if t < open_end:
-                position[-1], rate[-1] = opened_from + blend * span, blend_rate * span / plan.open_duration
-        grip[:] = (command, felt, opened_from, feeling, waited)
-        discrete_state.get_mutable_value(self._target)[:] = np.concatenate([position, rate])
+def closing_rate_for(gripper_open: float, width: float) -> float:
+    """Fast enough to close onto ``width`` in the planned time (a person knows the size)."""
+    return float(np.clip((gripper_open - gripper_angle_for_gap(width) + 0.3) / 0.7, 0.6, 1.8))
 
 
 @dc.dataclass

@@ -1,0 +1,132 @@
+"""A scripted operator that grasps by feel: the arm follows a plan, the gripper closes until the
+hand feels the grip through the leader.
+
+Shared by the tasks: a :class:`GraspPlan` is the arm's joint plan plus the grasps in it.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from biact_drake.config import NUM_JOINTS
+from biact_drake.operator import WaypointPlan, minimum_jerk
+
+
+@dc.dataclass(frozen=True)
+class Grasp:
+    """One grasp in a plan: when to close and open the gripper, and how it should feel."""
+
+    close_start: float  # s: the gripper starts closing
+    close_end: float  # s: the arm moves on here, or as soon after as the grip is felt
+    open_start: float  # s: the gripper starts opening
+    open_duration: float  # s
+    gripper_open: float  # rad: the gripper's angle before and after the grasp
+    close_rate: float  # rad/s while closing
+    grip_torque: float  # N·m felt on the leader's gripper that ends the closing
+
+    @property
+    def end(self) -> float:
+        return self.open_start + self.open_duration
+
+
+@dc.dataclass(frozen=True)
+class GraspPlan:
+    """One demonstration's script: the arm's joint plan (all five joints; outside the grasps the
+    gripper column is followed as planned) and its grasps, in time order."""
+
+    arm: WaypointPlan
+    grasps: tuple[Grasp, ...]
+    duration: float
+    object_name: str = ""
+    object_pose: RigidTransform | None = None  # where the object starts (jittered)
+
+
+class ScriptedGraspOperator(LeafSystem):
+    """A scripted operator, updated at 100 Hz, that grasps by feel.
+
+    The arm joints follow the plan. In each grasp the gripper closes at ``close_rate`` (eased in
+    over ``EASE_IN`` s) from ``close_start`` until the closing torque the hand feels on the
+    leader's gripper, smoothed over ``FEEL_TIME_CONSTANT`` s as a hand would, reaches
+    ``grip_torque``; it then holds that grip until ``open_start`` and opens again. If a grip is
+    not felt by ``close_end`` the operator waits for it (up to ``MAX_WAIT`` in all) before moving
+    on: the plan's clock pauses, so a demonstration can run a little longer than its plan.
+
+    .. pydrake_system::
+
+        name: ScriptedGraspOperator
+        input_ports:
+        - hand_torque
+        output_ports:
+        - hand_target
+
+    ``hand_torque`` is the hand's torque on the leader's motors (what the operator feels);
+    ``hand_target`` is [θ* (5), ω* (5)], latched at the last update.
+    """
+
+    EASE_IN = 0.4  # s
+    FEEL_TIME_CONSTANT = 0.05  # s
+    MAX_WAIT = 1.5  # s
+
+    def __init__(self, plan: GraspPlan, period: float = 0.01):
+        super().__init__()
+        self.plan = plan
+        self._period = period
+        self._target = self.DeclareDiscreteState(np.concatenate(plan.arm.target(0.0)))
+        # [grasp index (-1: none yet), gripper command, 1 once the grip is felt, gripper angle
+        #  when the opening began, smoothed closing torque felt, seconds waited for grips]
+        self._grip = self.DeclareDiscreteState(np.array([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        self.hand_torque_input = self.DeclareVectorInputPort("hand_torque", NUM_JOINTS)
+        self.DeclareStateOutputPort("hand_target", self._target)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+
+    def grip_felt(self, context) -> bool:
+        return bool(context.get_discrete_state(self._grip).value()[2])
+
+    def finished(self, context) -> bool:
+        """The plan (with any waiting) has run to its end."""
+        return context.get_time() - context.get_discrete_state(self._grip).value()[5] >= self.plan.duration
+
+    def _grasp_at(self, t: float) -> int:
+        for k, grasp in enumerate(self.plan.grasps):
+            if grasp.close_start <= t < grasp.end:
+                return k
+        return -1
+
+    def _update(self, context, discrete_state):
+        plan, h = self.plan, self._period
+        grip = discrete_state.get_mutable_value(self._grip)
+        index, command, felt, opened_from, feeling, waited = grip
+        t = context.get_time() + 0.5 * h - waited  # plan time; the held target is mid-period
+        current = int(index)
+        if current >= 0:
+            grasp = plan.grasps[current]
+            if not felt and grasp.close_end <= t < grasp.open_start and waited < self.MAX_WAIT:
+                waited += h
+                t -= h
+        k = self._grasp_at(t)
+        if k != current and k >= 0:  # a new grasp begins: open, nothing felt yet
+            index, command, felt, opened_from, feeling = k, plan.grasps[k].gripper_open, 0.0, 0.0, 0.0
+        position, rate = plan.arm.target(t)
+        if k >= 0:
+            grasp = plan.grasps[k]
+            if t < grasp.open_start:
+                closing_torque = -self.hand_torque_input.Eval(context)[-1]
+                feeling += (closing_torque - feeling) * h / self.FEEL_TIME_CONSTANT
+                # While the fingers speed up the hand feels their inertia, not the object:
+                # judge the feel once they close at a steady rate.
+                if not felt and t > grasp.close_start + self.EASE_IN and feeling >= grasp.grip_torque:
+                    felt = 1.0
+                closing_rate = 0.0 if felt else grasp.close_rate * min(1.0, (t - grasp.close_start) / self.EASE_IN)
+                command = max(command - closing_rate * h, 0.0)
+                opened_from = command
+                position[-1], rate[-1] = command, -closing_rate
+            else:
+                blend, blend_rate = minimum_jerk((t - grasp.open_start) / grasp.open_duration)
+                span = grasp.gripper_open - opened_from
+                position[-1], rate[-1] = opened_from + blend * span, blend_rate * span / grasp.open_duration
+        grip[:] = (index, command, felt, opened_from, feeling, waited)
+        discrete_state.get_mutable_value(self._target)[:] = np.concatenate([position, rate])

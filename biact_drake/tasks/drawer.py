@@ -21,10 +21,11 @@ from biact_drake.operator import WaypointPlan
 from biact_drake.resources import model_url
 from biact_drake.tasks.grasping import Grasp, GraspPlan
 from biact_drake.tasks.kinematics import gripper_angle_for_gap, reachable_ik
-from biact_drake.tasks.objects import OBJECTS, add_object, object_body
+from biact_drake.tasks.objects import OBJECTS
 from biact_drake.tasks.pick_place import (
     PAD_HALF_LENGTH,
     STAND_XY,
+    add_object_on_stand,
     closing_rate_for,
     rest_height_on_stand,
 )
@@ -44,18 +45,13 @@ def drawer_scene(object_name: str = DEFAULT_OBJECT, pose: RigidTransform | None 
     """Scene hook: the cabinet with its drawer, the pick stand and the object on it."""
     if object_name not in OBJECTS:
         raise ValueError(f"unknown object {object_name!r}; the objects are {', '.join(OBJECTS)}")
-    spec = OBJECTS[object_name]
 
     def scene(plant: MultibodyPlant, parser: Parser) -> None:
         drawer = parser.AddModels(url=model_url("drawer.sdf"))[0]
         plant.WeldFrames(
             plant.world_frame(), plant.GetFrameByName("cabinet", drawer), RigidTransform([CABINET_X, 0, 0])
         )
-        stand = parser.AddModels(url=model_url("pick_stand.sdf"))[0]
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("stand", stand), RigidTransform([*STAND_XY, 0.0]))
-        add_object(plant, parser, object_name)
-        X_WO = pose if pose is not None else RigidTransform([*STAND_XY, rest_height_on_stand(spec) + 0.001])
-        plant.SetDefaultFloatingBaseBodyPose(object_body(plant, object_name), X_WO)
+        add_object_on_stand(plant, parser, object_name, pose)
 
     return scene
 

@@ -60,20 +60,24 @@ def table_rest_height(spec: ObjectSpec) -> float:
 
 def pick_place_scene(object_name: str, pose: RigidTransform | None = None):
     """Scene hook: the stand, the circle and the object resting on the stand (or at ``pose``)."""
-    spec = OBJECTS[object_name] if object_name in OBJECTS else None
-    if spec is None:
+    if object_name not in OBJECTS:
         raise ValueError(f"unknown object {object_name!r}; the objects are {', '.join(OBJECTS)}")
 
     def scene(plant: MultibodyPlant, parser: Parser) -> None:
-        stand = parser.AddModels(url=model_url("pick_stand.sdf"))[0]
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("stand", stand), RigidTransform([*STAND_XY, 0.0]))
+        add_object_on_stand(plant, parser, object_name, pose)
         circle = parser.AddModels(url=model_url("place_circle.sdf"))[0]
         plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("circle", circle), RigidTransform([*CIRCLE_XY, 0.0]))
-        add_object(plant, parser, object_name)
-        X_WO = pose if pose is not None else RigidTransform([*STAND_XY, rest_height_on_stand(spec) + 0.001])
-        plant.SetDefaultFloatingBaseBodyPose(object_body(plant, object_name), X_WO)
 
     return scene
+
+
+def add_object_on_stand(plant: MultibodyPlant, parser: Parser, object_name: str, pose: RigidTransform | None) -> None:
+    """The pick stand, and the object resting on it (or at ``pose``), for any task's scene."""
+    stand = parser.AddModels(url=model_url("pick_stand.sdf"))[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("stand", stand), RigidTransform([*STAND_XY, 0.0]))
+    add_object(plant, parser, object_name)
+    X_WO = pose if pose is not None else RigidTransform([*STAND_XY, rest_height_on_stand(OBJECTS[object_name]) + 0.001])
+    plant.SetDefaultFloatingBaseBodyPose(object_body(plant, object_name), X_WO)
 
 
 def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:

@@ -51,9 +51,6 @@ class ArmJoints:
     def motor_positions(self, q: np.ndarray) -> np.ndarray:
         return q[self.position_indices] / TRANSMISSION
 
-    def motor_velocities(self, v: np.ndarray) -> np.ndarray:
-        return v[self.velocity_indices] / TRANSMISSION
-
     def set_motor_positions(self, plant: MultibodyPlant, q: np.ndarray, motor_angles) -> None:
         """Writes the joint positions for ``motor_angles`` into the plant-wide vector ``q``."""
         q[self.position_indices] = np.asarray(motor_angles, dtype=float) * TRANSMISSION

@@ -38,8 +38,9 @@ def four_channel_torque_reference(self_state, other_state, disturbance, gains: C
     """
     theta_s, omega_s, tau_s = split_arm_state(self_state)
     theta_o, omega_o, tau_o = split_arm_state(other_state)
-    acceleration = 0.5 * (gains.position_gain * (theta_o - theta_s) + gains.velocity_gain * (omega_o - omega_s))
-    return inertia * acceleration - 0.5 * gains.force_gain * (tau_s + tau_o) + disturbance
+    kp, kd, kf = (np.asarray(g, dtype=float) for g in (gains.position_gain, gains.velocity_gain, gains.force_gain))
+    acceleration = 0.5 * (kp * (theta_o - theta_s) + kd * (omega_o - omega_s))
+    return np.asarray(inertia) * acceleration - 0.5 * kf * (tau_s + tau_o) + disturbance
 
 
 class BilateralController(Diagram):
@@ -81,18 +82,13 @@ class BilateralController(Diagram):
         self.autonomous = autonomous
         num_driven = 1 if autonomous else 2
         n = NUM_JOINTS * num_driven
-        gain_arrays = ControllerConfig(
-            position_gain=np.asarray(gains.position_gain, float),
-            velocity_gain=np.asarray(gains.velocity_gain, float),
-            force_gain=np.asarray(gains.force_gain, float),
-        )
         inertia = np.asarray(nominal.inertia, float)
 
         def law(z):
             rows = z[: ESTIMATE_SIZE * num_driven].reshape(-1, ESTIMATE_SIZE)
             other = z[ESTIMATE_SIZE:][np.newaxis] if autonomous else rows[::-1]  # leader ↔ follower
             disturbance = rows[:, ARM_STATE_SIZE:]
-            return four_channel_torque_reference(rows, other, disturbance, gain_arrays, inertia).ravel()
+            return four_channel_torque_reference(rows, other, disturbance, gains, inertia).ravel()
 
         input_size = ESTIMATE_SIZE + ARM_STATE_SIZE if autonomous else 2 * ESTIMATE_SIZE
         limit = nominal.current_limit * np.ones(n)

@@ -9,8 +9,8 @@ Diagram (names as added to the builder)::
 Why a second SceneGraph: a render engine registered in the physics SceneGraph cost 75-130 µs on
 every 1 kHz plant step here, even when no image was taken (DESIGN.md "Measured on this machine").
 The copy has no state and no events: its poses, the render and the images are computed only when
-something evaluates an image port (the recorder, at 100 Hz), and a diagram without a reader pays
-nothing per step.
+something evaluates an image port (the recorder, at 100 Hz); in a diagram where nothing reads
+them they cost 6-12 µs per step (measured here: the pose computation's cache bookkeeping).
 
 ``render_plant`` is a second MultibodyPlant built by :func:`PopulateStationModels` from the same
 config and scene hook, so its positions match the physics plant's index for index; it is never

@@ -7,10 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from biact_drake.config import JOINT_NAMES, ConfigError, load_station_config
 from biact_drake.episodes import EpisodeFormatError
+from biact_drake.tasks import TASKS
+from biact_drake.teleop import SCENARIOS
 
 
 def _print_json(result: dict) -> None:
@@ -177,7 +177,10 @@ def cmd_collect(args: argparse.Namespace) -> int:
     config = load_station_config(args.config)
     height, width = args.camera_size
     cameras = CameraConfig(height=height, width=width)
-    default_objects = "foam_ball" if args.task == "drawer" else "softball,foam_ball"
+    from biact_drake.tasks.drawer import DEFAULT_OBJECT
+    from biact_drake.tasks.objects import TRAINED_OBJECTS
+
+    default_objects = DEFAULT_OBJECT if args.task == "drawer" else ",".join(TRAINED_OBJECTS)
     objects = [name.strip() for name in (args.objects or default_objects).split(",") if name.strip()]
     try:
         jobs = plan_collection(args.task, objects, args.episodes, args.out, args.seed)
@@ -212,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", required=True)
 
     teleop = subparsers.add_parser("teleop", help="run one bilateral teleoperation demonstration")
-    teleop.add_argument("--scenario", choices=("free", "contact"), default="free")
+    teleop.add_argument("--scenario", choices=SCENARIOS, default="free")
     teleop.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     teleop.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     teleop.add_argument("--meshcat", action="store_true", help="show the run in Meshcat (prints the URL)")
@@ -221,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     teleop.set_defaults(func=cmd_teleop)
 
     record = subparsers.add_parser("record", help="record one teleoperation demonstration as an episode file")
-    record.add_argument("--scenario", choices=("free", "contact"), default="free")
+    record.add_argument("--scenario", choices=SCENARIOS, default="free")
     record.add_argument("--out", type=Path, required=True, help="episode file to write (.hdf5)")
     record.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     record.add_argument("--image-size", type=_parse_image_size, default=(360, 640), help="camera HxW (default 360x640)")
@@ -233,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     record.set_defaults(func=cmd_record)
 
     collect = subparsers.add_parser("collect", help="record scripted demonstrations of a task (resumable)")
-    collect.add_argument("--task", choices=("pick_place", "drawer"), default="pick_place")
+    collect.add_argument("--task", choices=TASKS, default="pick_place")
     collect.add_argument(
         "--objects", default=None, help="comma-separated object names (default: softball,foam_ball; drawer: foam_ball)"
     )
@@ -276,10 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_policy_commands(subparsers, bench_sub) -> None:
-    try:
-        from biact_drake.policy.cli import add_bench_policy_parser, add_train_parser
-    except ImportError:  # the policy package is optional at this stage of the project
-        return
+    from biact_drake.policy.cli import add_bench_policy_parser, add_train_parser  # imports no torch
+
     add_train_parser(subparsers)
     add_bench_policy_parser(bench_sub)
 
@@ -300,5 +301,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    np.set_printoptions(precision=4)
     sys.exit(main())

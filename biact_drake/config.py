@@ -119,7 +119,8 @@ class NominalModelConfig(_Validated):
 
 @dc.dataclass
 class ObserverConfig(_Validated):
-    """Cutoffs of the pseudo-differentiator, DOB and RFOB, rad/s."""
+    """The observers: cutoffs (rad/s) of the pseudo-differentiator, DOB and RFOB, and which
+    compensations they apply (each can be switched off for ablations)."""
 
     velocity_cutoff: float = 200.0  # g_v
     dob_cutoff: float = 100.0  # g_d

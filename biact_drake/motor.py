@@ -10,7 +10,8 @@ through the arm's transmission (the gripper motor pushes its finger with τ / r_
 
 The motor is memoryless and sits on the plant's 1 kHz step, so it is built from Drake's C++
 primitives (Multiplexer, Saturation, MatrixGain): a Python system here costs 15-30 µs per step,
-a tenth of the plant or more. The encoder is :func:`quantize`, sampled by the observers at their update.
+a tenth of the plant or more. The encoders are rounding to whole counts (:func:`quantize`); the
+observers sample them in C++ (``WrapToSystem``, see :class:`biact_drake.observers.ArmObserver`).
 """
 
 from __future__ import annotations
@@ -31,12 +32,6 @@ def quantize(angle: np.ndarray, counts_per_rev: int) -> np.ndarray:
     """An absolute encoder's reading: the angle rounded to whole counts."""
     step = 2.0 * np.pi / counts_per_rev
     return np.rint(angle / step) * step
-
-
-def friction_torque(velocity, coulomb, viscous, velocity_scale) -> np.ndarray:
-    """F_c · clip(ω/ε, ±1) + b ω: the friction torque opposing motion at velocity ω."""
-    # minimum/maximum rather than np.clip: this runs at 1 kHz and np.clip's overhead is 3x.
-    return coulomb * np.minimum(np.maximum(velocity / velocity_scale, -1.0), 1.0) + viscous * velocity
 
 
 class MotorModel(Diagram):

@@ -167,6 +167,8 @@ class ArmObserver(Diagram):
                                                                                         current ────────────────────────────────────┴→ force_inputs → force_observers → estimates
 
     ``velocity`` outputs [θ, ω̂, ω̂/ε]; ``friction_ramp`` clips the last part to clip(ω̂/ε, ±1).
+    ``nominal_gravity`` is sampled and held every ``observer.gravity_update_period`` (10 ms by
+    default; ``nominal_gravity_hold``) on its way into ``force_inputs``.
 
     ``velocity`` and ``force_observers`` are discrete AffineSystems (the pseudo-derivative; DOB
     and RFOB together) compiled from the step functions above; each also counts its updates.
@@ -246,7 +248,7 @@ class ArmObserver(Diagram):
             if observer.gravity_compensation:
                 load = load + self.nominal_model.motor_to_joint.T @ gravity_generalized
             if observer.friction_compensation:
-                load = load + coulomb * ramp + viscous * omega  # friction_torque() with its ramp done
+                load = load + coulomb * ramp + viscous * omega  # the motor model's friction law, nominal values
             y_res, reaction = observer_step(y_res, torque - load, omega, inertia, observer.rfob_cutoff, h)
             estimates = _stack(theta, omega, reaction, disturbance)
             return estimates, np.concatenate([y_dis, y_res, nominal.torque_constant * current, [x[3 * n] + 1.0]])

@@ -9,8 +9,9 @@ Diagram (names as added to the builder by :func:`AddEpisodeRecorder`)::
             ─overhead_image─────────────────────► recorder.overhead_image
             ─plant_state────────────────────────► recorder.plant_state       (positions, for replay)
 
-The recorder is the diagram's only Python system (any Python LeafSystem costs ≈ 15 µs per 1 kHz
-step by being there, DESIGN.md); the force filter runs at the control rate because sampling the
+In a teleop recording the recorder is the diagram's only Python system (any Python LeafSystem
+costs ≈ 15 µs per 1 kHz step by being there); a task's recording also has its scripted operator
+(``tasks.grasping.ScriptedGraspOperator``, 100 Hz) and, for the drawer, ``DrawerRails``; the force filter runs at the control rate because sampling the
 raw τ̂ at 100 Hz would alias its quantisation jitter into the data, and it is a Drake
 ``LinearSystem`` so that it steps in C++.
 """

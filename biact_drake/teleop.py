@@ -3,7 +3,7 @@
 Two scenarios, each a scripted operator plan (plus, for contact, an obstacle in the follower's
 workspace):
 
-- ``free``: a 5 s move of all five joints through three waypoints and back, in free air.
+- ``free``: a 5 s move of all five joints through two waypoints and back, in free air.
 - ``contact``: the operator brings the follower's closed gripper down onto a fixed dome and
   keeps pushing; the follower stops on the dome and the operator feels it through the leader.
 """

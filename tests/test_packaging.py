@@ -29,9 +29,23 @@ def test_wheel_ships_the_models_and_they_load_from_another_directory(tmp_path):
     )
     (wheel,) = tmp_path.glob("biact_drake-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for model in ("package.xml", "omx_arm.sdf", "table.sdf", "obstacle.sdf"):
+    for model in (
+        "package.xml",
+        "omx_arm.sdf",
+        "table.sdf",
+        "obstacle.sdf",
+        "pick_stand.sdf",
+        "place_circle.sdf",
+        "drawer.sdf",
+    ):
         assert f"biact_drake/models/{model}" in names, model
-    for part in ("policy/act.py", "configs/policy_cpu.yaml", "configs/policy_paper.yaml"):
+    for part in (
+        "policy/act.py",
+        "tasks/pick_place.py",
+        "tasks/drawer.py",
+        "configs/policy_cpu.yaml",
+        "configs/policy_paper.yaml",
+    ):
         assert f"biact_drake/{part}" in names, part
 
     target = tmp_path / "site"

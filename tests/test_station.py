@@ -84,7 +84,7 @@ def dob_estimate_error(config: StationConfig) -> float:
     as a change of −0.5 N·m.
     """
     times, disturbance = run_disturbance_step(config)
-    before = disturbance[(times > -0.1) & (times < 0.5), 0].mean()
+    before = disturbance[times < 0.5, 0].mean()
     after = disturbance[(times >= 1.5) & (times < 2.5), 0].mean()
     return abs((after - before) - (-0.5)) / 0.5
 
@@ -95,6 +95,12 @@ def test_dob_sees_an_injected_waist_torque():
 
 def test_dob_check_fails_with_dob_off():
     assert dob_estimate_error(broken(StationConfig(), "DOB off")) > 0.05
+
+
+def test_dob_check_fails_with_a_dob_too_slow_to_settle():
+    config = StationConfig()
+    config.observer.dob_cutoff = 0.3  # rad/s: a 3 s time constant, longer than the window allows
+    assert dob_estimate_error(config) > 0.05
 
 
 # ---------------------------------------------------------------------------------------------
@@ -147,7 +153,7 @@ def test_contact_action_reaction(contact_run):
     estimate_sum, true_sum, current = contact_force_figures(contact_run)
     assert np.all(estimate_sum <= 0.02), estimate_sum
     assert np.all(true_sum <= 0.08), true_sum
-    assert current < 1.0
+    assert current < 0.9  # the controller's own clamp would stop it at 3.0 / 3.2 = 0.94
 
 
 def test_contact_check_fails_with_force_channel_off():

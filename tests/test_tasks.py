@@ -16,7 +16,6 @@ from biact_drake.tasks.pick_place import (
     DURATION_RANGE,
     STAND_XY,
     judge_pick_place,
-    table_rest_height,
 )
 
 
@@ -96,16 +95,16 @@ def test_judge_accepts_a_placement_and_rejects_drops():
     on_stand = np.array([*STAND_XY, 0.047])
     lifted = on_stand + [0, 0, 0.06]
     above_circle = np.array([*CIRCLE_XY, 0.1])
-    in_circle = np.array([*CIRCLE_XY, table_rest_height(spec)])
+    in_circle = np.array([*CIRCLE_XY, spec.rest_height])
     hold = [on_stand] * 2
     times, path = _trajectory([*hold, lifted, above_circle, in_circle, in_circle])
     assert judge_pick_place(spec, times, path).as_dict() == {"pick": True, "move": True, "place": True}
     # Dropped on the way, outside the circle.
-    dropped = np.array([0.13, 0.0, table_rest_height(spec)])
+    dropped = np.array([0.13, 0.0, spec.rest_height])
     times, path = _trajectory([*hold, lifted, dropped, dropped])
     assert judge_pick_place(spec, times, path).as_dict() == {"pick": True, "move": False, "place": False}
     # Carried over, but released outside the circle.
-    outside = np.array([CIRCLE_XY[0] + 0.06, CIRCLE_XY[1], table_rest_height(spec)])
+    outside = np.array([CIRCLE_XY[0] + 0.06, CIRCLE_XY[1], spec.rest_height])
     times, path = _trajectory([*hold, lifted, above_circle, outside, outside])
     assert judge_pick_place(spec, times, path).as_dict() == {"pick": True, "move": True, "place": False}
     # Never lifted.

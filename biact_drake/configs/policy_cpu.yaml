@@ -1,6 +1,6 @@
 # Bi-ACT small enough for 2 CPU cores: ≤ 10 ms per query (a 100 Hz loop can query every step) and
-# ≈ 0.2 s per training step at batch 8, so 12 000 steps on 50 episodes take about 45 minutes.
-# Record at 128×96 to skip resizing. Fields not named here take the defaults in
+# ≈ 0.23 s per training step at batch 8 in the real loop, so 12 000 steps on 50 episodes take
+# about 46 minutes. Record at 96×128 (H×W) to skip resizing. Fields not named here take the defaults in
 # biact_drake/policy/config.py.
 use_force: true
 cameras: [gripper, overhead]

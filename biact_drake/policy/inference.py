@@ -1,4 +1,4 @@
-"""What the 100 Hz policy LeafSystem calls: a loaded policy and ACT's temporal ensembler."""
+"""What a 100 Hz policy loop calls: a loaded policy and ACT's temporal ensembler."""
 
 from __future__ import annotations
 

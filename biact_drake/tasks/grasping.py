@@ -83,9 +83,6 @@ class ScriptedGraspOperator(LeafSystem):
         self.DeclareStateOutputPort("hand_target", self._target)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
 
-    def grip_felt(self, context) -> bool:
-        return bool(context.get_discrete_state(self._grip).value()[2])
-
     def finished(self, context) -> bool:
         """The plan (with any waiting) has run to its end."""
         return context.get_time() - context.get_discrete_state(self._grip).value()[5] >= self.plan.duration

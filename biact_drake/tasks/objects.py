@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
-from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex, PrismaticSpring
@@ -187,7 +186,3 @@ def add_object(plant: MultibodyPlant, parser: Parser, name: str) -> ModelInstanc
 
 def object_body(plant: MultibodyPlant, name: str):
     return plant.GetBodyByName("body", plant.GetModelInstanceByName(name))
-
-
-def set_object_pose(plant: MultibodyPlant, context, name: str, X_WO: RigidTransform) -> None:
-    plant.SetFreeBodyPose(context, object_body(plant, name), X_WO)

@@ -54,10 +54,6 @@ def grasp_offset(spec: ObjectSpec) -> float:
     return max(0.0, spec.height / 2 - 0.03)
 
 
-def table_rest_height(spec: ObjectSpec) -> float:
-    return spec.rest_height
-
-
 def pick_place_scene(object_name: str, pose: RigidTransform | None = None):
     """Scene hook: the stand, the circle and the object resting on the stand (or at ``pose``)."""
     if object_name not in OBJECTS:
@@ -97,7 +93,7 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
     object_xy = STAND_XY + jitter
     object_pose = RigidTransform(RollPitchYaw(0, 0, yaw), [*object_xy, rest_height_on_stand(spec) + 0.001])
     grasp_z = rest_height_on_stand(spec) + grasp_offset(spec) + rng.uniform(-0.002, 0.003)
-    release_z = max(table_rest_height(spec) + grasp_offset(spec) + rng.uniform(0.005, 0.009), PAD_HALF_LENGTH + 0.004)
+    release_z = max(spec.rest_height + grasp_offset(spec) + rng.uniform(0.005, 0.009), PAD_HALF_LENGTH + 0.004)
     # Hover with the pads' tips 1.2-3.2 cm above the object's top before descending onto it.
     top_above_grip = (spec.height / 2 if spec.shape == "cylinder" else spec.diameter / 2) - grasp_offset(spec)
     hover = top_above_grip + PAD_HALF_LENGTH + rng.uniform(0.012, 0.032)
@@ -108,7 +104,6 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
     def pose(xy, z, gripper):
         return np.append(reachable_ik([xy[0], xy[1], z]), gripper)
 
-    g_home = home[-1]
     points = [
         home,
         pose(object_xy, grasp_z + hover, gripper_open),  # above the object, open
@@ -121,10 +116,7 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
         pose(place_xy, release_z + lift, gripper_open),  # clear of the object
         home,
     ]
-    points[0] = home
     times = start + np.concatenate([[0.0], np.cumsum(phases)])
-    points[1][-1] = gripper_open
-    points[-1][-1] = g_home
     arm = WaypointPlan(times, points)
     grasp = Grasp(
         close_start=float(times[2]),
@@ -172,7 +164,7 @@ def judge_pick_place(spec: ObjectSpec, times: np.ndarray, object_positions: np.n
     k_pick = lifted[0]
     to_circle = np.linalg.norm(object_positions[:, :2] - CIRCLE_XY, axis=1)
     arrived = np.nonzero((np.arange(len(z)) > k_pick) & (to_circle < CIRCLE_RADIUS))[0]
-    table_z = table_rest_height(spec)
+    table_z = spec.rest_height
     move = len(arrived) > 0 and bool(np.all(z[k_pick : arrived[0]] > table_z + 0.01))
     final = object_positions[-1]
     settled = len(times) < 20 or np.linalg.norm(object_positions[-1] - object_positions[-20]) < 0.006

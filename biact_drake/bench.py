@@ -14,7 +14,8 @@ from biact_drake.station import AddStationPlant, MakeBilateralStation
 from biact_drake.teleop import make_scenario
 
 
-def _time_per_step(diagram, duration: float, time_step: float, warmup: float = 0.2) -> float:
+def time_per_step(diagram, duration: float, time_step: float, warmup: float = 0.2) -> float:
+    """Wall seconds per simulated step of ``diagram`` over ``duration`` s after a ``warmup``."""
     simulator = Simulator(diagram)
     simulator.Initialize()
     simulator.AdvanceTo(warmup)
@@ -37,7 +38,7 @@ def bench_station(config: StationConfig | None = None, duration: float = 4.0) ->
     total = 0.2 + duration
 
     station = MakeBilateralStation(config, operator_plan=plan, scene=scene)
-    diagram_step = _time_per_step(station, duration, h)
+    diagram_step = time_per_step(station, duration, h)
 
     # Record the plant's inputs once (untimed), then replay them on the bare plant.
     builder = DiagramBuilder()
@@ -59,7 +60,7 @@ def bench_station(config: StationConfig | None = None, duration: float = 4.0) ->
             TrajectorySource(PiecewisePolynomial.ZeroOrderHold(data.sample_times(), data.data()))
         )
         builder.Connect(source.get_output_port(), port)
-    plant_step = _time_per_step(builder.Build(), duration, h)
+    plant_step = time_per_step(builder.Build(), duration, h)
     return {
         "plant_step_us": plant_step * 1e6,
         "diagram_step_us": diagram_step * 1e6,

@@ -81,18 +81,27 @@ def _parse_image_size(text: str) -> tuple[int, int]:
     return height, width
 
 
+def _cameras(size: tuple[int, int] | None):
+    """The cameras for an ``HxW`` option: CameraConfig's defaults, at that size if one was given."""
+    from biact_drake.config import CameraConfig
+
+    return CameraConfig() if size is None else CameraConfig(height=size[0], width=size[1])
+
+
 def cmd_record(args: argparse.Namespace) -> int:
-    from biact_drake.config import CameraConfig, RecorderConfig
+    from biact_drake.config import RecorderConfig
     from biact_drake.episodes import write_episode
     from biact_drake.recorder import record_teleop
 
     config = load_station_config(args.config)
-    height, width = args.image_size
-    recorder = RecorderConfig(force_filter_cutoff_hz=args.force_cutoff)
+    cameras = _cameras(args.image_size)
+    recorder = (
+        RecorderConfig() if args.force_cutoff is None else RecorderConfig(force_filter_cutoff_hz=args.force_cutoff)
+    )
     episode = record_teleop(
         args.scenario,
         config,
-        cameras=CameraConfig(height=height, width=width),
+        cameras=cameras,
         recorder=recorder,
         duration=args.duration,
     )
@@ -102,7 +111,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         _print_json(result)
     else:
         print(
-            f"wrote {path}: {result['task']}, {len(episode)} steps at {recorder.record_rate_hz:g} Hz, {height}x{width}"
+            f"wrote {path}: {result['task']}, {len(episode)} steps at {recorder.record_rate_hz:g} Hz, {cameras.height}x{cameras.width}"
         )
     return 0
 
@@ -172,11 +181,10 @@ def cmd_collect(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from biact_drake.collect import collect, plan_collection, summarize
-    from biact_drake.config import CameraConfig, RecorderConfig
+    from biact_drake.config import RecorderConfig
 
     config = load_station_config(args.config)
-    height, width = args.camera_size
-    cameras = CameraConfig(height=height, width=width)
+    cameras = _cameras(args.camera_size)
     from biact_drake.tasks.drawer import DEFAULT_OBJECT
     from biact_drake.tasks.objects import TRAINED_OBJECTS
 
@@ -227,9 +235,14 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--scenario", choices=SCENARIOS, default="free")
     record.add_argument("--out", type=Path, required=True, help="episode file to write (.hdf5)")
     record.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
-    record.add_argument("--image-size", type=_parse_image_size, default=(360, 640), help="camera HxW (default 360x640)")
     record.add_argument(
-        "--force-cutoff", type=float, default=25.0, help="low-pass cutoff on the recorded τ, Hz (0: raw; default 25)"
+        "--image-size", type=_parse_image_size, default=None, help="camera HxW (default: CameraConfig's 360x640)"
+    )
+    record.add_argument(
+        "--force-cutoff",
+        type=float,
+        default=None,
+        help="low-pass cutoff on the recorded τ, Hz (0: raw; default: RecorderConfig's 25)",
     )
     record.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     record.add_argument("--json", action="store_true")
@@ -243,7 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--episodes", type=int, default=50)
     collect.add_argument("--out", type=Path, required=True, help="directory of episode files")
     collect.add_argument("--workers", type=int, default=1, help="worker processes")
-    collect.add_argument("--camera-size", type=_parse_image_size, default=(360, 640), help="camera HxW")
+    collect.add_argument(
+        "--camera-size", type=_parse_image_size, default=None, help="camera HxW (default: CameraConfig's 360x640)"
+    )
     collect.add_argument("--seed", type=int, default=0)
     collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     collect.add_argument("--json", action="store_true")

@@ -35,6 +35,8 @@ from biact_drake.atomic import atomic_path
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS
 
 SCHEMA_VERSION = 1
+# The ``object`` attribute of an episode without one (e.g. a teleoperation recording).
+NO_OBJECT = "none"
 CAMERA_NAMES = ("gripper", "overhead")
 EPISODE_SUFFIX = ".hdf5"
 # Suffix of a file still being written; it never matches ``*.hdf5``.
@@ -270,7 +272,7 @@ def synthetic_episode(
     attrs = {
         "schema_version": SCHEMA_VERSION,
         "task": "synthetic",
-        "object": "none",
+        "object": NO_OBJECT,
         "seed": seed,
         "control_rate_hz": 1000.0,
         "record_rate_hz": record_rate_hz,

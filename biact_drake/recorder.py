@@ -19,7 +19,6 @@ raw τ̂ at 100 Hz would alias its quantisation jitter into the data, and it is 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,12 +32,11 @@ from pydrake.systems.sensors import ImageRgba8U
 
 from biact_drake.cameras import rgb_array
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, CameraConfig, RecorderConfig, StationConfig
-from biact_drake.episodes import CAMERA_NAMES, SCHEMA_VERSION, Episode, write_episode
+from biact_drake.episodes import CAMERA_NAMES, NO_OBJECT, SCHEMA_VERSION, Episode, write_episode
 from biact_drake.station import MakeBilateralStation
 
 ROLES = ("follower", "leader")
 # Episode attribute "object" when a task has no object (HDF5 attributes cannot hold None).
-NO_OBJECT = "none"
 
 
 class EpisodeRecorder(LeafSystem):
@@ -309,21 +307,16 @@ def bench_record(
     config = config or StationConfig()
     if image_sizes is None:
         image_sizes = [(360, 640), _training_image_size()]
-    warmup = 0.2
+    from biact_drake.bench import time_per_step
 
-    def timed(camera_names: Sequence[str], cameras: CameraConfig | None) -> tuple[float, int]:
-        diagram, system = BuildTeleopRecording("free", config, cameras=cameras, camera_names=camera_names)
-        simulator = Simulator(diagram)
-        simulator.Initialize()
-        simulator.AdvanceTo(warmup)
-        start = time.perf_counter()
-        simulator.AdvanceTo(warmup + duration)
-        return duration / (time.perf_counter() - start), system.num_samples
+    def real_time_factor(camera_names: Sequence[str], cameras: CameraConfig | None) -> float:
+        diagram, _ = BuildTeleopRecording("free", config, cameras=cameras, camera_names=camera_names)
+        return config.time_step / time_per_step(diagram, duration, config.time_step)
 
     factors, frame_ms = {}, {}
-    reference, _ = timed((), None)
+    reference = real_time_factor((), None)
     for height, width in image_sizes:
-        factor, _ = timed(CAMERA_NAMES, CameraConfig(height=height, width=width))
+        factor = real_time_factor(CAMERA_NAMES, CameraConfig(height=height, width=width))
         key = f"{height}x{width}"
         factors[key] = factor
         # What recording costs on top of the reference, per record step (both cameras and copies).
@@ -338,10 +331,8 @@ def bench_record(
 
 
 def _training_image_size() -> tuple[int, int]:
-    """The cpu policy config's image size (H, W), falling back to 96×128 if the config cannot be read."""
-    try:
-        from biact_drake.policy.config import load_policy_config
-    except ImportError:  # the policy package is optional here; its config only names a size
-        return 96, 128
+    """The cpu policy config's image size (H, W)."""
+    from biact_drake.policy.config import load_policy_config
+
     policy = load_policy_config("cpu")
     return policy.image_height, policy.image_width

@@ -16,12 +16,12 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
 from pydrake.systems.framework import DiagramBuilder
 
 from biact_drake.config import StationConfig, load_station_config
-from biact_drake.episodes import CAMERA_NAMES, Episode
+from biact_drake.episodes import CAMERA_NAMES, NO_OBJECT, Episode
 from biact_drake.station import AddStationPlant, SceneHook
 
 # Left to right in the replay video.
 VIDEO_CAMERAS = CAMERA_NAMES
-NO_OBJECT_NAMES = ("", "none")
+NO_OBJECT_NAMES = ("", NO_OBJECT)
 
 
 def episode_object(attrs: dict) -> str | None:

@@ -45,7 +45,7 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
 from biact_drake.config import CameraConfig, StationConfig
-from biact_drake.station import FOLLOWER, LEADER, PopulateStationModels, SceneHook
+from biact_drake.station import ARM_ROLES, FOLLOWER, LEADER, PopulateStationModels, SceneHook
 
 OVERHEAD, GRIPPER = "overhead", "gripper"
 # The body the gripper camera rides on, in the follower's model instance.
@@ -127,7 +127,9 @@ def AddCameras(
         render_plant,
     )
     render_plant.RegisterAsSourceForSceneGraph(scene_graph)
-    instances = PopulateStationModels(render_plant, Parser(render_plant), config, scene)
+    # The same arms as the physics plant: both in teleoperation, the follower alone in autonomous mode.
+    roles = [role for role in ARM_ROLES if plant.HasModelInstanceNamed(role)]
+    instances = PopulateStationModels(render_plant, Parser(render_plant), config, scene, roles)
     render_plant.Finalize()
     if (render_plant.num_positions(), render_plant.num_velocities()) != (plant.num_positions(), plant.num_velocities()):
         raise ValueError(
@@ -135,7 +137,7 @@ def AddCameras(
             f"velocities, the physics plant {plant.num_positions()} and {plant.num_velocities()}: the scene hook "
             "must add the same models every time it is called"
         )
-    if not cameras.show_leader:
+    if not cameras.show_leader and LEADER in instances:
         source = render_plant.get_source_id()
         for body_index in render_plant.GetBodyIndices(instances[LEADER]):
             for geometry in render_plant.GetVisualGeometriesForBody(render_plant.get_body(body_index)):

@@ -7,8 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from biact_drake.config import JOINT_NAMES, ConfigError, load_station_config
-from biact_drake.episodes import EpisodeFormatError
+from biact_drake.config import JOINT_NAMES, load_station_config
+from biact_drake.errors import UserError
 from biact_drake.tasks import TASKS
 from biact_drake.teleop import SCENARIOS
 
@@ -21,22 +21,37 @@ def _format_vector(values) -> str:
     return "  ".join(f"{name}={value:+.4f}" for name, value in zip(JOINT_NAMES, values, strict=True))
 
 
+def _open_meshcat(args: argparse.Namespace):
+    """A Meshcat for ``--meshcat`` or ``--html`` (its URL printed; on stderr under ``--json``), else None."""
+    if not (args.meshcat or args.html):
+        return None
+    from pydrake.geometry import Meshcat
+
+    meshcat = Meshcat()
+    print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr if args.json else sys.stdout, flush=True)
+    return meshcat
+
+
+def _save_html(args: argparse.Namespace, meshcat, summary: dict) -> None:
+    """Writes ``--html`` (the recorded Meshcat animation as one self-contained page)."""
+    if args.html:
+        Path(args.html).write_text(meshcat.StaticHtml())
+        summary["html"] = str(args.html)
+
+
+def _wait_for_meshcat(args: argparse.Namespace) -> None:
+    if args.meshcat and sys.stdin.isatty():
+        input("Meshcat stays up until you press Enter... ")
+
+
 def cmd_teleop(args: argparse.Namespace) -> int:
     from biact_drake.teleop import run_teleop
 
     config = load_station_config(args.config)
-    meshcat = None
-    if args.meshcat or args.html:
-        from pydrake.geometry import Meshcat
-
-        meshcat = Meshcat()
-        # With --json, stdout carries the JSON object alone.
-        print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr if args.json else sys.stdout, flush=True)
+    meshcat = _open_meshcat(args)
     run = run_teleop(args.scenario, config, duration=args.duration, meshcat=meshcat, record_html=bool(args.html))
     summary = run.summary()
-    if args.html:
-        Path(args.html).write_text(meshcat.StaticHtml())
-        summary["html"] = str(args.html)
+    _save_html(args, meshcat, summary)
     if args.json:
         _print_json(summary)
         return 0
@@ -52,8 +67,7 @@ def cmd_teleop(args: argparse.Namespace) -> int:
     print(f"  peak current / limit              {summary['max_current_ratio']:.3f}")
     if args.html:
         print(f"  replay saved to {args.html}")
-    if args.meshcat and sys.stdin.isatty():
-        input("Meshcat stays up until you press Enter... ")
+    _wait_for_meshcat(args)
     return 0
 
 
@@ -68,6 +82,38 @@ def cmd_bench_station(args: argparse.Namespace) -> int:
         print(f"full diagram   {result['diagram_step_us']:8.1f} µs/step")
         print(f"ratio          {result['ratio']:8.2f}")
         print(f"real time      {result['real_time_factor']:8.2f}x")
+    return 0
+
+
+def cmd_bench_autonomous(args: argparse.Namespace) -> int:
+    from biact_drake.bench import bench_autonomous
+
+    for flag in ("duration", "trials", "workers"):
+        if getattr(args, flag) <= 0:
+            raise UserError(f"--{flag} must be > 0, got {getattr(args, flag)}")
+    result = bench_autonomous(
+        load_station_config(args.config),
+        policy_path=args.policy,
+        duration=args.duration,
+        trials=args.trials,
+        workers=args.workers,
+    )
+    if args.json:
+        _print_json(result)
+        return 0
+    rtf, step = result["real_time_factor"], result["ensemble_step_ms"]
+    print(f"teleop diagram      {result['teleop_step_us']:8.1f} µs/step  ({rtf['teleop']:.2f}x real time)")
+    print(
+        f"autonomous, chunk   {result['chunk_step_us']:8.1f} µs/step  ({rtf['chunk']:.2f}x real time)  "
+        f"ratio {result['ratio']:.2f}"
+    )
+    print(f"autonomous, ensemble {rtf['ensemble']:.2f}x real time; per 100 Hz step (ms):")
+    print(
+        f"  render {step['render']:.1f}  query {step['query']:.1f}  simulation {step['simulation']:.1f}  "
+        f"total {step['total']:.1f}"
+    )
+    for workers, rate in result["trials_per_minute"].items():
+        print(f"eval, {workers} worker(s): {rate:.1f} trials per minute ({result['trial_seconds']:.1f} s trials)")
     return 0
 
 
@@ -122,19 +168,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     episode = read_episode(args.episode, images=args.mp4 is not None)
     summary = describe(episode)
-    log = sys.stderr if args.json else sys.stdout
     if args.mp4:
         summary["mp4"] = str(write_camera_video(episode, args.mp4))
-    meshcat = None
-    if args.meshcat or args.html:
-        from pydrake.geometry import Meshcat
-
-        meshcat = Meshcat()
-        print(f"Meshcat: {meshcat.web_url()}", file=log, flush=True)
+    meshcat = _open_meshcat(args)
+    if meshcat is not None:
         replay_in_meshcat(episode, meshcat)
-    if args.html:
-        Path(args.html).write_text(meshcat.StaticHtml())
-        summary["html"] = str(args.html)
+    _save_html(args, meshcat, summary)
     if args.json:
         _print_json(summary)
     else:
@@ -145,8 +184,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         for key in ("mp4", "html"):
             if key in summary:
                 print(f"  {key} saved to {summary[key]}")
-    if args.meshcat and sys.stdin.isatty():
-        input("Meshcat stays up until you press Enter... ")
+    _wait_for_meshcat(args)
     return 0
 
 
@@ -218,6 +256,136 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _execution(args: argparse.Namespace):
+    from biact_drake.config import ExecutionConfig
+
+    return ExecutionConfig(mode=args.mode, hold=args.hold, execute_steps=args.execute_steps)
+
+
+def _objects(task: str, text: str | None) -> list[str]:
+    from biact_drake.tasks import get_task
+    from biact_drake.tasks.objects import OBJECTS
+
+    if text is None:
+        return list(OBJECTS) if task == "pick_place" else [get_task(task).default_objects[0]]
+    if text == "all":
+        return list(OBJECTS)
+    return [name.strip() for name in text.split(",") if name.strip()]
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from biact_drake import evaluate as ev
+
+    if args.compare:
+        print(ev.compare_table(args.compare))
+        return 0
+    if args.policy is None or args.task is None:
+        raise ev.EvaluationError("eval needs --policy and --task (or --compare DIR_A DIR_B)")
+    setup = ev.EvalSetup(
+        policy=str(args.policy),
+        task=args.task,
+        config=load_station_config(args.config),
+        execution=_execution(args),
+        record_dir=Path(args.out) / "trials" if args.record else None,
+        time_cap=args.time_cap,
+    )
+    ev.check_setup(setup)
+    if setup.is_replay:
+        jobs = ev.plan_replay(setup.policy.removeprefix(ev.REPLAY_PREFIX), args.task)
+    else:
+        policy = ev.load_policy(setup)  # a missing, foreign or other-task checkpoint fails here, once
+        seeds = [e["seed"] for e in (policy.training_data or {}).get("episodes", [])]
+        jobs = ev.plan_trials(
+            args.task, _objects(args.task, args.objects), args.trials, args.seed, training_seeds=seeds
+        )
+    start = time.perf_counter()
+    results = []
+    with tqdm(total=len(jobs), desc=f"{args.task} trials", unit="trial", file=sys.stderr) as progress:
+        for result in ev.evaluate(setup, jobs, workers=args.workers):
+            results.append(result)
+            progress.set_postfix_str(f"{result.object_name} {'ok' if result.total else 'failed'}")
+            progress.update()
+    summary = ev.summarize_trials(results, time.perf_counter() - start)
+    paths = ev.write_results(args.out, results, summary, ev.run_meta(setup, label=args.label, seed=args.seed))
+    summary["out"] = {kind: str(path) for kind, path in paths.items()}
+    if args.json:
+        _print_json(summary)
+        return 0
+    print(ev.results_table(summary, title=args.label or str(args.policy)))
+    print(
+        f"{summary['trials']} trials in {summary['wall_seconds']:.0f} s; held steps {summary['held_steps']}, "
+        f"peak current {summary['max_current_ratio']:.2f} of the limit, "
+        f"smallest joint margin {summary['min_joint_margin_rad']:.3f} rad"
+    )
+    if "tracking_rms_rad" in summary:
+        print("  follower vs demonstration, RMS [rad]  " + _format_vector(summary["tracking_rms_rad"]["mean"]))
+    print(f"results in {args.out}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from biact_drake import evaluate as ev
+
+    policy_path = args.policy or ev.shipped_policy(args.task)
+    setup = ev.EvalSetup(
+        policy=str(policy_path),
+        task=args.task,
+        config=load_station_config(args.config),
+        execution=_execution(args),
+        time_cap=args.time_cap,
+    )
+    ev.check_setup(setup)
+    meshcat = _open_meshcat(args)
+    from biact_drake.tasks import get_task
+
+    (name,) = _objects(args.task, args.object or get_task(args.task).default_objects[0])
+    (job,) = ev.plan_trials(args.task, [name], 1, args.seed)
+    result = ev.run_trial(setup, job, meshcat=meshcat)
+    summary = {
+        "policy": str(policy_path),
+        "task": args.task,
+        "object": name,
+        "seed": job.seed,
+        "stages": result.stages,
+        "duration_s": result.duration_s,
+        "held_steps": result.held_steps,
+        "max_current_ratio": result.max_current_ratio,
+        "wall_seconds": result.wall_seconds,
+    }
+    _save_html(args, meshcat, summary)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(
+            f"{name} ({args.task}, seed {job.seed}), {result.duration_s:.1f} s: "
+            + "  ".join(f"{stage} {'ok' if ok else 'FAILED'}" for stage, ok in result.stages.items())
+        )
+        print(f"  held steps {result.held_steps}, peak current {result.max_current_ratio:.2f} of the limit")
+        if args.html:
+            print(f"  replay saved to {args.html}")
+    _wait_for_meshcat(args)
+    return 0
+
+
+def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
+    from biact_drake.config import COMMAND_HOLDS, EXECUTION_MODES, ExecutionConfig
+
+    defaults = ExecutionConfig()
+    parser.add_argument(
+        "--mode", choices=EXECUTION_MODES, default=defaults.mode, help="chunk (the paper) | ensemble (ACT)"
+    )
+    parser.add_argument(
+        "--hold", choices=COMMAND_HOLDS, default=defaults.hold, help="between 100 Hz commands (default: foh)"
+    )
+    parser.add_argument(
+        "--execute-steps", type=int, default=defaults.execute_steps, help="chunk mode: commands per query (0: all k)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="biact-drake", description="A simulated Bi-ACT lab in Drake.")
     subparsers = parser.add_subparsers(dest="command", required=True)
@@ -272,6 +440,44 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     replay.set_defaults(func=cmd_replay)
 
+    evaluate = subparsers.add_parser(
+        "eval", help="evaluate a policy (or replay demonstrations) trial by trial, judged stage by stage"
+    )
+    evaluate.add_argument("--policy", default=None, help="a checkpoint (.pt), or replay:EPISODE_DIR (the oracle)")
+    evaluate.add_argument("--task", choices=TASKS, default=None)
+    evaluate.add_argument(
+        "--objects", default=None, help="all | comma-separated names (default: all nine; drawer: foam_ball)"
+    )
+    evaluate.add_argument("--trials", type=int, default=10, help="trials per object (default: 10, the paper's)")
+    evaluate.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
+    _add_execution_arguments(evaluate)
+    evaluate.add_argument("--workers", type=int, default=1, help="worker processes")
+    evaluate.add_argument("--out", type=Path, default=Path("eval_results"), help="directory for the results")
+    evaluate.add_argument("--record", action="store_true", help="also write every trial as an episode file")
+    evaluate.add_argument(
+        "--time-cap", type=float, default=None, help="seconds per trial (default: 1.5 × the longest demonstration)"
+    )
+    evaluate.add_argument("--label", default=None, help="a name for this run in tables and plots")
+    evaluate.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
+    evaluate.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    evaluate.add_argument(
+        "--compare", nargs="+", type=Path, default=None, metavar="DIR", help="print results side by side"
+    )
+    evaluate.set_defaults(func=cmd_eval)
+
+    run = subparsers.add_parser("run", help="one autonomous trial of a policy, live in Meshcat")
+    run.add_argument("--policy", default=None, help="a checkpoint (default: the shipped Bi-ACT policy of the task)")
+    run.add_argument("--task", choices=TASKS, default="pick_place")
+    run.add_argument("--object", default=None, help="the object (default: the task's first trained object)")
+    run.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999): the object's pose")
+    run.add_argument("--time-cap", type=float, default=None, help="seconds (default: 1.5 × the longest demonstration)")
+    _add_execution_arguments(run)
+    run.add_argument("--meshcat", action="store_true", help="show the trial in Meshcat (prints the URL)")
+    run.add_argument("--html", type=Path, default=None, help="save a self-contained Meshcat replay here")
+    run.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
+    run.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    run.set_defaults(func=cmd_run)
+
     bench = subparsers.add_parser("bench", help="benchmarks that print measured figures")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     station = bench_sub.add_parser("station", help="teleoperation diagram vs bare plant, per step")
@@ -289,6 +495,17 @@ def build_parser() -> argparse.ArgumentParser:
     record_bench.add_argument("--json", action="store_true")
     record_bench.set_defaults(func=cmd_bench_record)
 
+    autonomous_bench = bench_sub.add_parser(
+        "autonomous", help="the autonomous station: step cost vs teleop, real time per mode, trials per minute"
+    )
+    autonomous_bench.add_argument("--policy", type=Path, default=None, help="checkpoint (default: random cpu config)")
+    autonomous_bench.add_argument("--duration", type=float, default=3.0, help="simulated seconds per timing")
+    autonomous_bench.add_argument("--trials", type=int, default=2, help="trials per throughput timing")
+    autonomous_bench.add_argument("--workers", type=int, default=2)
+    autonomous_bench.add_argument("--config", type=Path, default=None)
+    autonomous_bench.add_argument("--json", action="store_true")
+    autonomous_bench.set_defaults(func=cmd_bench_autonomous)
+
     _add_policy_commands(subparsers, bench_sub)
     return parser
 
@@ -304,15 +521,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args) or 0
-    except ConfigError as error:
-        print(f"biact-drake: bad configuration: {error}", file=sys.stderr)
+    except (UserError, FileNotFoundError, FileExistsError) as error:
+        print(f"biact-drake {args.command}: {error}", file=sys.stderr)
         return 2
-    except EpisodeFormatError as error:
-        print(f"biact-drake: bad episode file: {error}", file=sys.stderr)
-        return 2
-    except FileNotFoundError as error:
-        print(f"biact-drake: {error}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt as error:  # e.g. training, which saves where it stopped and says so
+        print(f"biact-drake {args.command}: {error or 'interrupted'}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

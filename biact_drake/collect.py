@@ -18,9 +18,9 @@ import numpy as np
 
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import EpisodeFormatError, open_episode, write_episode
-from biact_drake.tasks import TASKS
+from biact_drake.tasks import get_task
 from biact_drake.tasks.drawer import STAGES as DRAWER_STAGES
-from biact_drake.tasks.objects import OBJECTS
+from biact_drake.tasks.objects import check_objects
 from biact_drake.tasks.pick_place import STAGES
 
 
@@ -45,11 +45,8 @@ class EpisodeSummary:
 
 
 def plan_collection(task: str, objects: Sequence[str], episodes: int, out: Path, seed: int = 0) -> list[EpisodeJob]:
-    if task not in TASKS:
-        raise ValueError(f"unknown task {task!r}; the tasks are {', '.join(TASKS)}")
-    unknown = [name for name in objects if name not in OBJECTS]
-    if unknown or not objects:
-        raise ValueError(f"unknown objects {unknown}; the objects are {', '.join(OBJECTS)}")
+    get_task(task)
+    check_objects(objects)
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     jobs = []

@@ -15,6 +15,8 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
+from biact_drake.errors import UserError
+
 JOINT_NAMES = ("waist", "shoulder", "elbow", "wrist", "gripper")
 NUM_JOINTS = len(JOINT_NAMES)
 # An arm's state vector: [θ(5) rad, ω(5) rad/s, τ(5) N·m] (DESIGN.md "Signals and units").
@@ -26,7 +28,7 @@ MODEL_JOINTS = ("joint1", "joint2", "joint3", "joint4", "left_finger_joint")
 GRIPPER_RADIUS = 0.01
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A configuration value is out of range, of the wrong size, or unknown."""
 
 
@@ -309,16 +311,64 @@ class RecorderConfig(_Validated):
         _scalar("recorder.force_filter_cutoff_hz", self.force_filter_cutoff_hz, nonnegative=True)
 
 
-def load_station_config(filename: str | Path | None = None, *, data: str | None = None) -> StationConfig:
-    """Loads a StationConfig from a YAML file or string (unknown keys are errors) and validates it."""
+EXECUTION_MODES = ("chunk", "ensemble")
+COMMAND_HOLDS = ("foh", "zoh")
+
+
+@dc.dataclass
+class ExecutionConfig(_Validated):
+    """How a Bi-ACT policy drives the follower in autonomous mode (DESIGN "Autonomous mode")."""
+
+    # "chunk" (the Bi-ACT paper): query every `execute_steps` policy steps and execute that many
+    # commands of the chunk, one per step. "ensemble" (ACT): query every step and average the
+    # overlapping chunks with weights exp(−ensemble_rate·i), i = 0 the oldest.
+    mode: str = "chunk"
+    # Chunk mode: commands executed per query; 0 means the whole chunk (k, the paper).
+    execute_steps: int = 0
+    ensemble_rate: float = 0.01
+    # What the 1 kHz controller sees between two 100 Hz commands. "foh" (default): θ and τ move
+    # linearly toward the next command (the chunk's next entry, or the ensemble's current guess
+    # of it) and ω is that line's slope, so the reference is continuous, as the leader the policy
+    # learned from was. "zoh": each command is held for the whole period, as predicted (its ω
+    # included); the follower then sees a 100 Hz staircase.
+    hold: str = "foh"
+    # Policy steps per second: the rate the demonstrations were recorded at.
+    rate_hz: float = 100.0
+    # Safety: a command beyond the joint limits by more than this (rad, motor side), faster than
+    # the joints' velocity limit by more than velocity_margin (rad/s), or with a torque beyond the
+    # controller's own limit (K_tn · I_max) is never sent: the last safe command is held instead.
+    position_margin: float = 0.05
+    velocity_margin: float = 0.5
+
+    def validate(self):
+        if self.mode not in EXECUTION_MODES:
+            raise ConfigError(f"execution.mode must be one of {EXECUTION_MODES}, got {self.mode!r}")
+        if self.hold not in COMMAND_HOLDS:
+            raise ConfigError(f"execution.hold must be one of {COMMAND_HOLDS}, got {self.hold!r}")
+        if not isinstance(self.execute_steps, int) or isinstance(self.execute_steps, bool) or self.execute_steps < 0:
+            raise ConfigError(f"execution.execute_steps must be an integer >= 0, got {self.execute_steps!r}")
+        _scalar("execution.ensemble_rate", self.ensemble_rate, nonnegative=True)
+        _scalar("execution.rate_hz", self.rate_hz, positive=True)
+        _scalar("execution.position_margin", self.position_margin, nonnegative=True)
+        _scalar("execution.velocity_margin", self.velocity_margin, nonnegative=True)
+
+
+def load_config(schema: type, filename: str | Path | None = None, *, data: str | None = None):
+    """Loads one of these config dataclasses from a YAML file or string (unknown keys are errors)
+    and validates it; with neither, the defaults."""
     try:
         if data is not None:
-            config = yaml_load_typed(schema=StationConfig, data=data)
+            config = yaml_load_typed(schema=schema, data=data)
         elif filename is not None:
-            config = yaml_load_typed(schema=StationConfig, filename=str(filename))
+            config = yaml_load_typed(schema=schema, filename=str(filename))
         else:
-            config = StationConfig()
+            config = schema()
     except RuntimeError as error:  # yaml_load_typed reports unknown keys as RuntimeError
         raise ConfigError(str(error)) from error
     config.validate()
     return config
+
+
+def load_station_config(filename: str | Path | None = None, *, data: str | None = None) -> StationConfig:
+    """Loads a StationConfig from a YAML file or string (unknown keys are errors) and validates it."""
+    return load_config(StationConfig, filename, data=data)

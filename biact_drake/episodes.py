@@ -33,6 +33,7 @@ import numpy as np
 
 from biact_drake.atomic import atomic_path
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS
+from biact_drake.errors import UserError
 
 SCHEMA_VERSION = 1
 # The ``object`` attribute of an episode without one (e.g. a teleoperation recording).
@@ -46,7 +47,7 @@ _ARM_KEYS = ("qpos", "qvel", "effort")
 PLANT_POSITIONS = "sim/plant_positions"
 
 
-class EpisodeFormatError(ValueError):
+class EpisodeFormatError(UserError, ValueError):
     """A file is not a readable episode of this schema (foreign, truncated or another version)."""
 
 

@@ -21,6 +21,7 @@ third of the plant (see the station benchmark in the README).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -29,8 +30,16 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.controllers import InverseDynamics
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder
-from pydrake.systems.primitives import AffineSystem, MatrixGain, Multiplexer, Saturation, WrapToSystem
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import (
+    AffineSystem,
+    Demultiplexer,
+    LinearSystem,
+    MatrixGain,
+    Multiplexer,
+    Saturation,
+    WrapToSystem,
+)
 
 from biact_drake.arm import TRANSMISSION, ArmJoints
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, NominalModelConfig, ObserverConfig
@@ -352,3 +361,49 @@ class ArmObserver(Diagram):
 def _stack(theta, omega, reaction, disturbance) -> np.ndarray:
     """Per-arm [θ, ω̂, τ̂_res, τ̂_dis] rows, flattened arm after arm."""
     return np.stack([a.reshape(-1, NUM_JOINTS) for a in (theta, omega, reaction, disturbance)], axis=1).ravel()
+
+
+def force_filter_matrices(cutoff_hz: float, period: float, num_arms: int = 2) -> tuple[np.ndarray, ...]:
+    """(A, B, C, D) of the discrete first-order low-pass on the τ entries of ``num_arms`` stacked 15-vectors.
+
+    Per τ entry, with a = exp(−2π f_c h): x[n+1] = a·x[n] + (1 − a)·u[n] and the output is
+    y[n] = x[n+1], so the latest sample counts at once (no extra step of delay); θ and ω pass
+    through unchanged. The DC gain is 1 and the lag ≈ 1 / (2π f_c).
+    """
+    size = num_arms * ARM_STATE_SIZE
+    tau = np.array([k * ARM_STATE_SIZE + 2 * NUM_JOINTS + j for k in range(num_arms) for j in range(NUM_JOINTS)])
+    select = np.zeros((len(tau), size))
+    select[np.arange(len(tau)), tau] = 1.0
+    a = math.exp(-2 * math.pi * cutoff_hz * period)
+    A = a * np.eye(len(tau))
+    B = (1 - a) * select
+    C = a * select.T
+    D = np.eye(size) - a * select.T @ select
+    return A, B, C, D
+
+
+def AddForceFilter(
+    builder: DiagramBuilder, states: Sequence[OutputPort], cutoff_hz: float, period: float
+) -> list[OutputPort]:
+    """Low-passes the τ̂ part of arm 15-vectors at the control rate; returns the filtered ports in order.
+
+    The one force channel conditioning of the project: episodes record its output, and an
+    autonomous policy reads the same signal (DESIGN: train/test consistency). Raw τ̂ jitters with
+    encoder quantisation, and sampling it at 100 Hz would alias that jitter. A C++
+    ``LinearSystem`` named "force_filter" (with "arm_states"/"filtered_arm_states" around it);
+    ``cutoff_hz`` 0 returns the ports unfiltered.
+    """
+    if cutoff_hz == 0:
+        return list(states)
+    sizes = [ARM_STATE_SIZE] * len(states)
+    mux = builder.AddNamedSystem("arm_states", Multiplexer(sizes))
+    low_pass = builder.AddNamedSystem(
+        "force_filter",
+        LinearSystem(*force_filter_matrices(cutoff_hz, period, len(states)), time_period=period),
+    )
+    demux = builder.AddNamedSystem("filtered_arm_states", Demultiplexer(sizes))
+    for i, port in enumerate(states):
+        builder.Connect(port, mux.get_input_port(i))
+    builder.Connect(mux.get_output_port(), low_pass.get_input_port())
+    builder.Connect(low_pass.get_output_port(), demux.get_input_port())
+    return [demux.get_output_port(i) for i in range(len(states))]

@@ -18,7 +18,6 @@ raw τ̂ at 100 Hz would alias its quantisation jitter into the data, and it is 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -26,13 +25,13 @@ import numpy as np
 from pydrake.common.value import Value
 from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
-from pydrake.systems.primitives import Demultiplexer, LinearSystem, Multiplexer
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem, OutputPort
 from pydrake.systems.sensors import ImageRgba8U
 
 from biact_drake.cameras import rgb_array
-from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, CameraConfig, RecorderConfig, StationConfig
+from biact_drake.config import ARM_STATE_SIZE, CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import CAMERA_NAMES, NO_OBJECT, SCHEMA_VERSION, Episode, write_episode
+from biact_drake.observers import AddForceFilter
 from biact_drake.station import MakeBilateralStation
 
 ROLES = ("follower", "leader")
@@ -139,25 +138,6 @@ class EpisodeRecorder(LeafSystem):
         return write_episode(path, self.episode(attrs))
 
 
-def force_filter_matrices(cutoff_hz: float, period: float) -> tuple[np.ndarray, ...]:
-    """(A, B, C, D) of the discrete first-order low-pass on the τ entries of [follower(15), leader(15)].
-
-    Per τ entry, with a = exp(−2π f_c h): x[n+1] = a·x[n] + (1 − a)·u[n] and the output is
-    y[n] = x[n+1], so the latest sample counts at once (no extra step of delay); θ and ω pass
-    through unchanged. The DC gain is 1 and the lag ≈ 1 / (2π f_c).
-    """
-    size = len(ROLES) * ARM_STATE_SIZE
-    tau = np.array([k * ARM_STATE_SIZE + 2 * NUM_JOINTS + j for k in range(len(ROLES)) for j in range(NUM_JOINTS)])
-    select = np.zeros((len(tau), size))
-    select[np.arange(len(tau)), tau] = 1.0
-    a = math.exp(-2 * math.pi * cutoff_hz * period)
-    A = a * np.eye(len(tau))
-    B = (1 - a) * select
-    C = a * select.T
-    D = np.eye(size) - a * select.T @ select
-    return A, B, C, D
-
-
 def AddEpisodeRecorder(
     builder: DiagramBuilder,
     station: Diagram,
@@ -166,11 +146,17 @@ def AddEpisodeRecorder(
     *,
     cameras: CameraConfig | None = None,
     camera_names: Sequence[str] = CAMERA_NAMES,
+    states: dict[str, OutputPort] | None = None,
+    extra_attrs: dict | None = None,
 ) -> EpisodeRecorder:
     """Adds the recorder (and the force filter) for ``station`` (a :func:`MakeBilateralStation` in ``builder``).
 
     ``cameras`` is the camera configuration the station was built with (stored in the episodes'
-    attributes); ``camera_names=()`` records no images (e.g. to time the rest).
+    attributes); ``camera_names=()`` records no images (e.g. to time the rest). ``states`` gives
+    the "follower" and "leader" 15-vectors to record when they are not the station's raw
+    ``follower_state``/``leader_state`` (which are then low-passed here): an autonomous station
+    passes its already filtered follower state and the leader command the controller follows.
+    ``extra_attrs`` are attributes of every episode (e.g. the station's mode).
     """
     recorder = recorder or RecorderConfig()
     recorder.validate()
@@ -189,30 +175,19 @@ def AddEpisodeRecorder(
     }
     if cameras is not None:
         attrs["camera_config"] = yaml_dump_typed(cameras)
+    attrs.update(extra_attrs or {})
     system = builder.AddNamedSystem(
         "recorder",
         EpisodeRecorder(
             plant.num_positions(), plant.num_velocities(), period=period, camera_names=camera_names, attrs=attrs
         ),
     )
-    if recorder.force_filter_cutoff_hz > 0:
-        mux = builder.AddNamedSystem("arm_states", Multiplexer([ARM_STATE_SIZE] * len(ROLES)))
-        force_filter = builder.AddNamedSystem(
-            "force_filter",
-            LinearSystem(
-                *force_filter_matrices(recorder.force_filter_cutoff_hz, config.control_period),
-                time_period=config.control_period,
-            ),
-        )
-        demux = builder.AddNamedSystem("filtered_arm_states", Demultiplexer([ARM_STATE_SIZE] * len(ROLES)))
-        for i, role in enumerate(ROLES):
-            builder.Connect(station.GetOutputPort(f"{role}_state"), mux.get_input_port(i))
-            builder.Connect(demux.get_output_port(i), system.state_inputs[role])
-        builder.Connect(mux.get_output_port(), force_filter.get_input_port())
-        builder.Connect(force_filter.get_output_port(), demux.get_input_port())
-    else:
-        for role in ROLES:
-            builder.Connect(station.GetOutputPort(f"{role}_state"), system.state_inputs[role])
+    if states is None:
+        raw = [station.GetOutputPort(f"{role}_state") for role in ROLES]
+        filtered = AddForceFilter(builder, raw, recorder.force_filter_cutoff_hz, config.control_period)
+        states = dict(zip(ROLES, filtered, strict=True))
+    for role in ROLES:
+        builder.Connect(states[role], system.state_inputs[role])
     builder.Connect(station.GetOutputPort("plant_state"), system.plant_state_input)
     for name in camera_names:
         builder.Connect(station.GetOutputPort(f"{name}_image"), system.image_inputs[name])

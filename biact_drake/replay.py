@@ -17,7 +17,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from biact_drake.config import StationConfig, load_station_config
 from biact_drake.episodes import CAMERA_NAMES, NO_OBJECT, Episode
-from biact_drake.station import AddStationPlant, SceneHook
+from biact_drake.station import ARM_ROLES, FOLLOWER, AddStationPlant, SceneHook
 
 # Left to right in the replay video.
 VIDEO_CAMERAS = CAMERA_NAMES
@@ -43,6 +43,11 @@ def station_config_for_episode(attrs: dict) -> StationConfig:
     return load_station_config(data=text) if text else StationConfig()
 
 
+def station_roles(attrs: dict) -> tuple[str, ...]:
+    """The arms the episode's plant held: both in teleoperation, the follower alone when a policy drove it."""
+    return (FOLLOWER,) if attrs.get("station_mode") == "autonomous" else ARM_ROLES
+
+
 def replay_in_meshcat(episode: Episode, meshcat: Meshcat, *, prefix: str = "replay") -> None:
     """Poses the episode's scene at every recorded sample and leaves the animation in ``meshcat``.
 
@@ -53,7 +58,9 @@ def replay_in_meshcat(episode: Episode, meshcat: Meshcat, *, prefix: str = "repl
         raise ValueError("the episode has no /sim/plant_positions to replay (it was not recorded by the simulator)")
     config = station_config_for_episode(episode.attrs)
     builder = DiagramBuilder()
-    plant, scene_graph, _ = AddStationPlant(builder, config, scene_for_episode(episode.attrs))
+    plant, scene_graph, _ = AddStationPlant(
+        builder, config, scene_for_episode(episode.attrs), station_roles(episode.attrs)
+    )
     if positions.shape[1] != plant.num_positions():
         raise ValueError(
             f"the episode records {positions.shape[1]} plant positions but its rebuilt scene has "

@@ -22,7 +22,8 @@ contact, as the real leader moves in free air in front of the operator.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses as dc
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from pydrake.geometry import CollisionFilterDeclaration, Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
@@ -30,14 +31,22 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import Diagram, DiagramBuilder, System
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort, System
 from pydrake.systems.primitives import Adder, MatrixGain
 
 from biact_drake.arm import ArmJoints
 from biact_drake.bilateral import BilateralController
-from biact_drake.config import CameraConfig, StationConfig
+from biact_drake.config import (
+    ARM_STATE_SIZE,
+    NUM_JOINTS,
+    CameraConfig,
+    ControllerConfig,
+    ExecutionConfig,
+    RecorderConfig,
+    StationConfig,
+)
 from biact_drake.motor import MotorModel, apply_viscous_friction
-from biact_drake.observers import ARM_MODEL, ArmObserver
+from biact_drake.observers import ARM_MODEL, AddForceFilter, ArmObserver
 from biact_drake.operator import MakeScriptedOperator, OperatorHand, WaypointPlan
 from biact_drake.resources import add_models_package, model_url
 
@@ -49,17 +58,29 @@ ARM_ROLES = (LEADER, FOLLOWER)
 SceneHook = Callable[[MultibodyPlant, Parser], None]
 
 
-def PopulateStationModels(plant: MultibodyPlant, parser: Parser, config: StationConfig, scene: SceneHook | None = None):
-    """Adds the table, both arms (welded at their bases) and the scene to an unfinalized plant.
+def PopulateStationModels(
+    plant: MultibodyPlant,
+    parser: Parser,
+    config: StationConfig,
+    scene: SceneHook | None = None,
+    roles: Sequence[str] = ARM_ROLES,
+):
+    """Adds the table, the arms of ``roles`` (welded at their bases) and the scene to an unfinalized plant.
 
-    Returns {"leader": instance, "follower": instance}. Used for the physics plant and for any
-    copy that must match it index for index (e.g. a rendering-only plant).
+    Returns {role: instance}. Teleoperation has both arms; autonomous mode only the follower (the
+    policy replaces the leader). Used for the physics plant and for any copy that must match it
+    index for index (e.g. a rendering-only plant).
     """
+    unknown = set(roles) - set(ARM_ROLES)
+    if unknown or FOLLOWER not in roles:
+        raise ValueError(f"a station's arms are {ARM_ROLES} or the follower alone, got {tuple(roles)}")
     add_models_package(parser.package_map())
     table = parser.AddModels(url=model_url("table.sdf"))[0]
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("top", table))
     instances = {}
-    for role, base in ((LEADER, config.leader_base), (FOLLOWER, config.follower_base)):
+    bases = {LEADER: config.leader_base, FOLLOWER: config.follower_base}
+    for role in (r for r in ARM_ROLES if r in roles):
+        base = bases[role]
         parser.SetAutoRenaming(True)
         instance = parser.AddModels(url=ARM_MODEL)[0]
         plant.RenameModelInstance(instance, role)
@@ -71,11 +92,16 @@ def PopulateStationModels(plant: MultibodyPlant, parser: Parser, config: Station
     return instances
 
 
-def AddStationPlant(builder: DiagramBuilder, config: StationConfig, scene: SceneHook | None = None):
-    """Adds the plant with the table, both arms and the scene; returns (plant, scene_graph, arms).
+def AddStationPlant(
+    builder: DiagramBuilder,
+    config: StationConfig,
+    scene: SceneHook | None = None,
+    roles: Sequence[str] = ARM_ROLES,
+):
+    """Adds the plant with the table, the arms of ``roles`` and the scene; returns (plant, scene_graph, arms).
 
-    ``arms`` maps "leader" and "follower" to their :class:`ArmJoints`. The plant is finalized and
-    its default positions are ``config.initial_positions`` for both arms.
+    ``arms`` maps each role ("leader", "follower") to its :class:`ArmJoints`. The plant is
+    finalized and its default positions are ``config.initial_positions`` for every arm.
     """
     config.validate()
     plant, scene_graph = AddMultibodyPlant(
@@ -87,17 +113,18 @@ def AddStationPlant(builder: DiagramBuilder, config: StationConfig, scene: Scene
         builder,
     )
     plant.set_name("plant")
-    instances = PopulateStationModels(plant, Parser(plant), config, scene)
+    instances = PopulateStationModels(plant, Parser(plant), config, scene, roles)
     plant.Finalize()
 
-    # The leader moves in free air: exclude its geometry from all contact.
-    leader_bodies = [plant.get_body(i) for i in plant.GetBodyIndices(instances[LEADER])]
-    all_bodies = [plant.get_body(BodyIndex(i)) for i in range(plant.num_bodies())]
-    scene_graph.collision_filter_manager().Apply(
-        CollisionFilterDeclaration().ExcludeBetween(
-            plant.CollectRegisteredGeometries(leader_bodies), plant.CollectRegisteredGeometries(all_bodies)
+    if LEADER in instances:
+        # The leader moves in free air: exclude its geometry from all contact.
+        leader_bodies = [plant.get_body(i) for i in plant.GetBodyIndices(instances[LEADER])]
+        all_bodies = [plant.get_body(BodyIndex(i)) for i in range(plant.num_bodies())]
+        scene_graph.collision_filter_manager().Apply(
+            CollisionFilterDeclaration().ExcludeBetween(
+                plant.CollectRegisteredGeometries(leader_bodies), plant.CollectRegisteredGeometries(all_bodies)
+            )
         )
-    )
 
     arms = {role: ArmJoints.of(plant, instance) for role, instance in instances.items()}
     q0 = plant.GetDefaultPositions()
@@ -143,41 +170,7 @@ def MakeBilateralStation(
     config.validate()
     builder = DiagramBuilder()
     plant, scene_graph, arms = AddStationPlant(builder, config, scene)
-    period = config.control_period
-    arm_list = [arms[role] for role in ARM_ROLES]
-    initial = np.tile(config.initial_positions, len(ARM_ROLES))
-
-    observer = builder.AddNamedSystem(
-        "observer",
-        ArmObserver(
-            plant,
-            arm_list,
-            ARM_ROLES,
-            config.observer,
-            config.nominal,
-            counts_per_rev=config.motor.encoder_counts_per_rev,
-            period=period,
-            initial_positions=initial,
-        ),
-    )
-    controller = builder.AddNamedSystem(
-        "controller",
-        BilateralController(
-            config.controller,
-            config.nominal,
-            period=period,
-            initial_torque_reference=observer.nominal_model.gravity_torque(initial),
-        ),
-    )
-    builder.Connect(plant.get_state_output_port(), observer.plant_state_input)
-    builder.Connect(controller.current_output, observer.current_input)
-    builder.Connect(observer.estimates_output, controller.estimates_input)
-
-    # Both arms' motors in one stacked model: the same per-arm math, half the per-step overhead.
-    motors = builder.AddNamedSystem("motors", MotorModel(plant, arm_list, config.motor))
-    builder.Connect(controller.current_output, motors.current_input)
-    builder.Connect(plant.get_state_output_port(), motors.plant_state_input)
-    builder.Connect(motors.actuation_output, plant.get_actuation_input_port())
+    observer, controller, motors = _AddControlLoop(builder, plant, arms, config, config.controller)
 
     if operator is not None and operator_plan is not None:
         raise ValueError("give the station an operator_plan or an operator system, not both")
@@ -199,27 +192,8 @@ def MakeBilateralStation(
         builder.ExportInput(disturbance.get_input_port(), "disturbance_torque")
         applied_forces.append(disturbance.get_output_port())
     if scene_forces is not None:
-        forces = scene_forces(plant)
-        forces.set_name("scene_forces")
-        builder.AddSystem(forces)
-        builder.Connect(plant.get_state_output_port(), forces.GetInputPort("plant_state"))
-        applied_forces.append(forces.GetOutputPort("generalized_force"))
-    if len(applied_forces) == 1:
-        builder.Connect(hand.applied_force_output, plant.get_applied_generalized_force_input_port())
-    else:
-        applied = builder.AddNamedSystem("applied_forces", Adder(len(applied_forces), plant.num_velocities()))
-        for k, port in enumerate(applied_forces):
-            builder.Connect(port, applied.get_input_port(k))
-        builder.Connect(applied.get_output_port(), plant.get_applied_generalized_force_input_port())
-
-    # The simulator's contact torque on the follower, motor side (ground truth for tests and logs).
-    follower = arms[FOLLOWER]
-    contact_to_motor = builder.AddNamedSystem(
-        "follower_contact_to_motor", MatrixGain(_instance_motor_projection(plant, follower))
-    )
-    builder.Connect(
-        plant.get_generalized_contact_forces_output_port(follower.instance), contact_to_motor.get_input_port()
-    )
+        applied_forces.append(_AddSceneForces(builder, plant, scene_forces))
+    _ConnectAppliedForces(builder, plant, applied_forces)
 
     for role in ARM_ROLES:
         builder.ExportOutput(observer.state_outputs[role], f"{role}_state")
@@ -227,25 +201,207 @@ def MakeBilateralStation(
     builder.ExportOutput(controller.current_output, "current")
     builder.ExportOutput(operator.get_output_port(0), "hand_target")
     builder.ExportOutput(hand.hand_torque_output, "hand_torque")
-    builder.ExportOutput(contact_to_motor.get_output_port(), "follower_contact_torque")
-    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
     builder.ExportOutput(motors.actuation_output, "actuation")
     builder.ExportOutput(hand.applied_force_output, "applied_generalized_force")
+    _ExportSceneOutputs(builder, config, scene, plant, scene_graph, arms[FOLLOWER], cameras, meshcat)
+    diagram = builder.Build()
+    diagram.set_name("bilateral_station")
+    return diagram
 
+
+def MakeAutonomousStation(
+    config: StationConfig | None = None,
+    *,
+    policy=None,
+    execution: ExecutionConfig | None = None,
+    scene: SceneHook | None = None,
+    scene_forces: Callable[[MultibodyPlant], System] | None = None,
+    cameras: CameraConfig | None = None,
+    force_filter_cutoff_hz: float = RecorderConfig.force_filter_cutoff_hz,
+    force_channel: bool | None = None,
+    meshcat: Meshcat | None = None,
+) -> Diagram:
+    """Builds the autonomous diagram (named "autonomous_station"): a policy replaces the leader.
+
+    The plant holds the follower and its scene only (in the lab the policy replaces the leader
+    arm, so no leader is simulated). Plant, motors, observer, cameras and controller are those of
+    :func:`MakeBilateralStation`; the controller runs in its ``autonomous`` mode, coupled to the
+    leader command. The follower's state goes through the recorder's τ̂ low-pass
+    (``force_filter_cutoff_hz``, as the training episodes were recorded) before the policy sees it.
+
+    ``policy`` (anything with ``chunk_size``, ``action_dim`` and ``predict``, see
+    :mod:`biact_drake.policy.system`) is added as the system "policy", executed as ``execution``
+    says; it needs ``cameras``. Without a policy the diagram has an input port ``leader_command``
+    (15) instead, e.g. for a scripted command. ``force_channel`` (default: on unless the policy is
+    a w/o-force one, ``action_dim`` 10) keeps Kf as configured; off sets Kf = 0, so the follower
+    runs the position and velocity channels only and ignores the command's τ (the paper's "w/o
+    force" ablation).
+
+    Exported outputs: ``follower_state`` (15, [θ, ω̂, τ̂_res]), ``follower_state_filtered`` (what
+    the policy reads), ``follower_disturbance``, ``leader_command`` (15, what the controller
+    follows), ``current`` (5, A), ``follower_contact_torque``, ``plant_state``, ``actuation``;
+    with a policy ``policy_counts`` (:data:`biact_drake.policy.system.COUNTERS`); with
+    ``cameras`` the two images.
+    """
+    from biact_drake.policy.system import BiActPolicySystem, MakeCommandHold, command_limits
+
+    config = config or StationConfig()
+    config.validate()
+    execution = execution or ExecutionConfig()
+    execution.validate()
+    if force_channel is None:
+        force_channel = policy is None or int(policy.action_dim) == ARM_STATE_SIZE
+    gains = config.controller
+    if not force_channel:
+        gains = dc.replace(gains, force_gain=[0.0] * NUM_JOINTS)
+
+    builder = DiagramBuilder()
+    plant, scene_graph, arms = AddStationPlant(builder, config, scene, roles=(FOLLOWER,))
+    observer, controller, motors = _AddControlLoop(builder, plant, arms, config, gains, autonomous=True)
+    if scene_forces is not None:
+        _ConnectAppliedForces(builder, plant, [_AddSceneForces(builder, plant, scene_forces)])
+    (filtered,) = AddForceFilter(
+        builder, [observer.state_outputs[FOLLOWER]], force_filter_cutoff_hz, config.control_period
+    )
+
+    initial_command = np.concatenate([config.initial_positions, np.zeros(2 * NUM_JOINTS)])
+    if policy is None:
+        builder.ExportInput(controller.leader_command_input, "leader_command")
+    else:
+        system = builder.AddSystem(
+            BiActPolicySystem(
+                policy,
+                execution,
+                initial_command=initial_command,
+                limits=command_limits(plant, arms[FOLLOWER], config.nominal, execution),
+                control_period=config.control_period,
+            )
+        )
+        builder.Connect(filtered, system.follower_state_input)
+        if execution.hold == "foh":
+            hold = builder.AddNamedSystem("command_hold", MakeCommandHold(initial_command, config.control_period))
+            builder.Connect(system.command_step_output, hold.get_input_port())
+            command = hold.get_output_port()
+        else:
+            command = system.command_output
+        builder.Connect(command, controller.leader_command_input)
+        builder.ExportOutput(command, "leader_command")
+        builder.ExportOutput(system.counts_output, "policy_counts")
+
+    builder.ExportOutput(observer.state_outputs[FOLLOWER], "follower_state")
+    builder.ExportOutput(filtered, "follower_state_filtered")
+    builder.ExportOutput(observer.disturbance_outputs[FOLLOWER], "follower_disturbance")
+    builder.ExportOutput(controller.current_output, "current")
+    builder.ExportOutput(motors.actuation_output, "actuation")
+    images = _ExportSceneOutputs(builder, config, scene, plant, scene_graph, arms[FOLLOWER], cameras, meshcat)
+    if policy is not None:
+        for camera, port in system.image_inputs.items():
+            if camera not in images:
+                raise ValueError(f"the policy uses a camera {camera!r} the station does not have ({sorted(images)})")
+            builder.Connect(images[camera], port)
+    diagram = builder.Build()
+    diagram.set_name("autonomous_station")
+    return diagram
+
+
+def _AddControlLoop(
+    builder: DiagramBuilder,
+    plant: MultibodyPlant,
+    arms: dict,
+    config: StationConfig,
+    gains: ControllerConfig,
+    *,
+    autonomous: bool = False,
+):
+    """Observer, controller and motors of the station's arms (in ARM_ROLES order), wired in a loop.
+
+    Every arm of ``arms`` is observed and driven: both against each other in teleoperation, the
+    follower alone against the controller's ``leader_command`` input when ``autonomous``.
+    Returns (observer, controller, motors).
+    """
+    roles = [role for role in ARM_ROLES if role in arms]
+    period = config.control_period
+    arm_list = [arms[role] for role in roles]
+    initial = np.tile(config.initial_positions, len(roles))
+    observer = builder.AddNamedSystem(
+        "observer",
+        ArmObserver(
+            plant,
+            arm_list,
+            roles,
+            config.observer,
+            config.nominal,
+            counts_per_rev=config.motor.encoder_counts_per_rev,
+            period=period,
+            initial_positions=initial,
+        ),
+    )
+    controller = builder.AddNamedSystem(
+        "controller",
+        BilateralController(
+            gains,
+            config.nominal,
+            period=period,
+            autonomous=autonomous,
+            initial_torque_reference=observer.nominal_model.gravity_torque(initial),
+        ),
+    )
+    builder.Connect(plant.get_state_output_port(), observer.plant_state_input)
+    builder.Connect(controller.current_output, observer.current_input)
+    builder.Connect(observer.estimates_output, controller.estimates_input)
+
+    # All arms' motors in one stacked model: the same per-arm math, half the per-step overhead.
+    motors = builder.AddNamedSystem("motors", MotorModel(plant, arm_list, config.motor))
+    builder.Connect(controller.current_output, motors.current_input)
+    builder.Connect(plant.get_state_output_port(), motors.plant_state_input)
+    builder.Connect(motors.actuation_output, plant.get_actuation_input_port())
+    return observer, controller, motors
+
+
+def _AddSceneForces(builder: DiagramBuilder, plant: MultibodyPlant, scene_forces) -> OutputPort:
+    forces = scene_forces(plant)
+    forces.set_name("scene_forces")
+    builder.AddSystem(forces)
+    builder.Connect(plant.get_state_output_port(), forces.GetInputPort("plant_state"))
+    return forces.GetOutputPort("generalized_force")
+
+
+def _ConnectAppliedForces(builder: DiagramBuilder, plant: MultibodyPlant, forces: list[OutputPort]) -> None:
+    """Sums the generalized forces (besides the motors') into the plant's applied-force input."""
+    if len(forces) == 1:
+        builder.Connect(forces[0], plant.get_applied_generalized_force_input_port())
+        return
+    applied = builder.AddNamedSystem("applied_forces", Adder(len(forces), plant.num_velocities()))
+    for k, port in enumerate(forces):
+        builder.Connect(port, applied.get_input_port(k))
+    builder.Connect(applied.get_output_port(), plant.get_applied_generalized_force_input_port())
+
+
+def _ExportSceneOutputs(builder, config, scene, plant, scene_graph, follower: ArmJoints, cameras, meshcat) -> dict:
+    """Exports ``follower_contact_torque`` and ``plant_state``, the cameras' images (returned by
+    camera name) and adds the Meshcat visualizer; shared by both stations."""
+    # The simulator's contact torque on the follower, motor side (ground truth for tests and logs).
+    contact_to_motor = builder.AddNamedSystem(
+        "follower_contact_to_motor", MatrixGain(_instance_motor_projection(plant, follower))
+    )
+    builder.Connect(
+        plant.get_generalized_contact_forces_output_port(follower.instance), contact_to_motor.get_input_port()
+    )
+    builder.ExportOutput(contact_to_motor.get_output_port(), "follower_contact_torque")
+    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
+    images = {}
     if cameras is not None:
         from biact_drake.cameras import AddCameras  # cameras.py builds on this module
 
-        for name, port in AddCameras(builder, config, scene, plant, cameras).items():
+        images = AddCameras(builder, config, scene, plant, cameras)
+        for name, port in images.items():
             builder.ExportOutput(port, f"{name}_image")
-
     if meshcat is not None:
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, prefix="station")
         )
         visualizer.set_name(VISUALIZER)
-    diagram = builder.Build()
-    diagram.set_name("bilateral_station")
-    return diagram
+    return images
 
 
 def _instance_motor_projection(plant: MultibodyPlant, arm: ArmJoints) -> np.ndarray:

@@ -15,3 +15,16 @@ def torch_single_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="session")
+def pick_place_collection(tmp_path_factory):
+    """Two recorded pick-and-place demonstrations (softball, foam ball) at 96×128, shared by the
+    tests of collection, evaluation and the notebooks: (directory, jobs, summaries)."""
+    from biact_drake.collect import collect, plan_collection
+    from biact_drake.config import CameraConfig, StationConfig
+
+    out = tmp_path_factory.mktemp("pick_place_episodes")
+    jobs = plan_collection("pick_place", ["softball", "foam_ball"], 2, out)
+    summaries = list(collect(jobs, StationConfig(), CameraConfig(height=96, width=128)))
+    return out, jobs, summaries

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses as dc
+
 import numpy as np
 import pytest
 
-from biact_drake.collect import collect, plan_collection, summarize
+from biact_drake.collect import collect, summarize
 from biact_drake.config import CameraConfig, StationConfig
 from biact_drake.episodes import EpisodeFormatError, read_episode
 from biact_drake.tasks.pick_place import DURATION_RANGE
@@ -14,11 +16,15 @@ CAMERAS = CameraConfig(height=96, width=128)
 
 
 @pytest.fixture(scope="module")
-def collection(tmp_path_factory):
+def collection(pick_place_collection, tmp_path_factory):
+    """A private copy of the shared collection: these tests cut and rewrite its files."""
+    import shutil
+
+    source, jobs, summaries = pick_place_collection
     out = tmp_path_factory.mktemp("episodes")
-    jobs = plan_collection("pick_place", ["softball", "foam_ball"], 2, out)
-    summaries = list(collect(jobs, StationConfig(), CAMERAS))
-    return out, jobs, summaries
+    for job in jobs:
+        shutil.copy(job.path, out / job.path.name)
+    return out, [dc.replace(job, path=out / job.path.name) for job in jobs], summaries
 
 
 def test_collected_episodes_succeed_and_last_like_the_papers(collection):

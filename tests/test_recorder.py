@@ -13,7 +13,8 @@ from pydrake.systems.framework import DiagramBuilder
 from biact_drake.cli import main
 from biact_drake.config import NUM_JOINTS, CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import CAMERA_NAMES, SCHEMA_VERSION, EpisodeFormatError, read_episode, write_episode
-from biact_drake.recorder import BuildTeleopRecording, force_filter_matrices, record_teleop
+from biact_drake.observers import force_filter_matrices
+from biact_drake.recorder import BuildTeleopRecording, record_teleop
 from biact_drake.replay import replay_in_meshcat, scene_for_episode, write_camera_video
 from biact_drake.station import FOLLOWER, LEADER, AddStationPlant
 

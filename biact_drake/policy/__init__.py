@@ -7,7 +7,8 @@
     dataset.py        EpisodeDataset: samples from episode files
     train.py          train(): episode files -> last.pt, best.pt, loss.png
     checkpoint.py     save_checkpoint, load_checkpoint
-    inference.py      ActPolicy (load + predict), TemporalEnsembler
+    inference.py      ActPolicy (load + predict)
+    ensembler.py      TemporalEnsembler (ACT's temporal ensembling, torch-free)
     bench.py cli.py   `biact-drake bench policy`, `biact-drake train`
 
 The names below import lazily, so ``import biact_drake.policy`` does not load torch.
@@ -26,7 +27,7 @@ _EXPORTS = {
     "load_checkpoint": "checkpoint",
     "CheckpointError": "checkpoint",
     "ActPolicy": "inference",
-    "TemporalEnsembler": "inference",
+    "TemporalEnsembler": "ensembler",
 }
 
 __all__ = sorted(_EXPORTS)

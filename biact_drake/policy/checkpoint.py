@@ -13,6 +13,7 @@ from pathlib import Path
 import torch
 
 from biact_drake.atomic import atomic_path
+from biact_drake.errors import UserError
 from biact_drake.policy.config import PolicyConfig, PolicyConfigError
 from biact_drake.policy.normalization import NormStats
 
@@ -20,7 +21,7 @@ CHECKPOINT_FORMAT = "biact-drake-act"
 CHECKPOINT_VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A file is not a policy checkpoint, or not the policy the caller expects."""
 
 
@@ -34,6 +35,9 @@ class Checkpoint:
     # Optimiser state and the training loop's own state (RNG states, history, split); None in exports.
     optimizer: dict | None = None
     training: dict | None = None
+    # What the policy was trained on (see biact_drake.policy.dataset.describe_episodes): task,
+    # objects, seeds, image size, the episodes' camera and station configs, record rate, τ̂ filter.
+    data: dict | None = None
 
 
 def git_revision() -> str:
@@ -60,6 +64,7 @@ def save_checkpoint(path: str | Path, checkpoint: Checkpoint) -> Path:
         "git_revision": checkpoint.git_revision,
         "optimizer": checkpoint.optimizer,
         "training": checkpoint.training,
+        "data": checkpoint.data,
     }
     with atomic_path(path) as partial:
         torch.save(payload, partial)
@@ -80,7 +85,8 @@ def load_checkpoint(
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # a truncated zip, a foreign pickle, or a file torch cannot read at all
-        raise CheckpointError(f"{path} is not a readable policy checkpoint ({type(e).__name__}: {e})") from e
+        first_line = (str(e).strip().splitlines() or [""])[0]  # torch's messages run to paragraphs
+        raise CheckpointError(f"{path} is not a readable policy checkpoint ({type(e).__name__}: {first_line})") from e
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a biact-drake policy checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:
@@ -111,4 +117,5 @@ def load_checkpoint(
         git_revision=payload["git_revision"],
         optimizer=payload.get("optimizer"),
         training=payload.get("training"),
+        data=payload.get("data"),
     )

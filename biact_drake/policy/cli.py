@@ -26,23 +26,40 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
         "writes last.pt, best.pt and loss.png to --out.",
     )
     parser.add_argument("--data", required=True, help="directory of episode files (*.hdf5)")
-    parser.add_argument("--config", default="cpu", help=f"{' | '.join(SHIPPED_CONFIGS)} | a YAML file (default: cpu)")
+    parser.add_argument(
+        "--config",
+        default=None,
+        help=f"{' | '.join(SHIPPED_CONFIGS)} | a YAML file (default: cpu; with --resume, the checkpoint's)",
+    )
     parser.add_argument("--out", required=True, help="run directory for checkpoints and the loss curve")
-    parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt with its config")
     parser.add_argument("--steps", type=int, default=None, help="override the config's total step count")
     parser.add_argument("--device", default="auto", help="auto (CUDA if available) | cpu | cuda | cuda:N")
+    parser.add_argument(
+        "--loader-workers", type=int, default=1, help="processes that load batches ahead of the step (0: none)"
+    )
     parser.set_defaults(func=run_train)
     return parser
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from biact_drake.policy.config import PolicyConfigError
     from biact_drake.policy.train import train  # torch is imported only when a policy command runs
 
-    config = load_policy_config(args.config)
-    if args.steps is not None:
-        config.steps = args.steps
-        config.validate()
-    result = train(args.data, config, args.out, resume=args.resume, device=args.device)
+    if args.steps is not None and args.steps < 1:
+        raise PolicyConfigError(f"--steps must be a positive integer, got {args.steps}")
+    if args.loader_workers < 0:
+        raise PolicyConfigError(f"--loader-workers must be >= 0, got {args.loader_workers}")
+    config = None if args.resume and args.config is None else load_policy_config(args.config or "cpu")
+    result = train(
+        args.data,
+        config,
+        args.out,
+        resume=args.resume,
+        steps=args.steps,
+        device=args.device,
+        loader_workers=args.loader_workers,
+    )
     print(f"trained to step {result.step}; best validation loss {result.best_val_loss:.4f}")
     print(f"checkpoints: {result.last} {result.best}; loss curve: {result.out_dir / 'loss.png'}")
     return 0

@@ -14,13 +14,14 @@ from pydrake.common.yaml import yaml_load_typed
 
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS
 from biact_drake.episodes import CAMERA_NAMES
+from biact_drake.errors import UserError
 
 SHIPPED_CONFIGS = ("paper", "cpu")
 _CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 BACKBONE_NORMS = ("group", "frozen_batchnorm")
 
 
-class PolicyConfigError(ValueError):
+class PolicyConfigError(UserError, ValueError):
     """A policy configuration value is out of range or inconsistent."""
 
 

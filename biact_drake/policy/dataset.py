@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from biact_drake.episodes import read_episode
+from biact_drake.errors import UserError
 from biact_drake.policy.config import PolicyConfig
 from biact_drake.policy.normalization import NormStats
 
@@ -52,6 +53,64 @@ def split_episodes(paths: Sequence[Path], val_fraction: float, seed: int) -> tup
     val = sorted(paths[i] for i in order[:n_val])
     train = sorted(paths[i] for i in order[n_val:])
     return train, val
+
+
+class MixedEpisodesError(UserError, ValueError):
+    """The episodes of a training run do not come from one task and one recording set-up."""
+
+
+# Episode attributes that must agree across a training set (None where an episode lacks one).
+UNIFORM_ATTRS = ("task", "record_rate_hz", "force_filter_cutoff_hz", "camera_config", "station_config")
+
+
+def describe_episodes(paths: Sequence[str | Path]) -> dict:
+    """What a set of episode files holds, checked to be one task recorded one way.
+
+    Returns the task, the sorted objects, each episode's (name, object, seed), the image size per
+    camera and the common attributes of :data:`UNIFORM_ATTRS`: what a checkpoint records of its
+    training data, so that a policy is evaluated on the task, cameras and signals it learned from.
+    Raises :class:`MixedEpisodesError` naming the first file that differs (another task, image
+    size, camera or station config, record rate or force filter).
+    """
+    from biact_drake.episodes import CAMERA_NAMES, open_episode
+
+    if not paths:
+        raise ValueError("no episodes to describe")
+    reference, first = None, None
+    episodes = []
+    for path in paths:
+        path = Path(path)
+        with open_episode(path) as f:
+            attrs = {key: _attr(f.attrs, key) for key in UNIFORM_ATTRS}
+            attrs["image_size"] = {name: list(f[f"observations/images/{name}"].shape[1:3]) for name in CAMERA_NAMES}
+            episodes.append({"name": path.name, "object": str(f.attrs["object"]), "seed": int(f.attrs["seed"])})
+        if reference is None:
+            reference, first = attrs, path.name
+            continue
+        for key, value in attrs.items():
+            if value != reference[key]:
+                shown = {
+                    k: (str(v)[:60] + "…" if len(str(v)) > 60 else v)
+                    for k, v in ((first, reference[key]), (path.name, value))
+                }
+                raise MixedEpisodesError(
+                    f"the episodes mix {key}: {first} has {shown[first]!r}, {path.name} has {shown[path.name]!r}; "
+                    "train on episodes of one task recorded one way (one collection per folder)"
+                )
+    return {
+        **reference,
+        "objects": sorted({e["object"] for e in episodes}),
+        "episodes": episodes,
+    }
+
+
+def _attr(attrs, key):
+    value = attrs.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bytes):
+        return value.decode()
+    return value.item() if isinstance(value, np.generic) else value
 
 
 class EpisodeDataset(torch.utils.data.Dataset):
@@ -125,11 +184,21 @@ class EpisodeDataset(torch.utils.data.Dataset):
         return state
 
 
-def collate(items: Sequence[dict[str, torch.Tensor]], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Stacks samples into a batch on ``device``; images become float in [0, 1]."""
-    batch = {key: torch.stack([item[key] for item in items]).to(device) for key in items[0]}
+def stack_samples(items: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Stacks samples into a batch, on the CPU (a data loader's collate function; images stay uint8)."""
+    return {key: torch.stack([item[key] for item in items]) for key in items[0]}
+
+
+def to_device(batch: dict[str, torch.Tensor], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """A stacked batch on ``device``, images as float in [0, 1]."""
+    batch = {key: value.to(device) for key, value in batch.items()}
     batch["images"] = batch["images"].float().div_(255.0)
     return batch
+
+
+def collate(items: Sequence[dict[str, torch.Tensor]], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """Stacks samples into a batch on ``device``; images become float in [0, 1]."""
+    return to_device(stack_samples(items), device)
 
 
 def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.Generator) -> torch.Tensor:

@@ -1,9 +1,7 @@
-"""What a 100 Hz policy loop calls: a loaded policy and ACT's temporal ensembler."""
+"""What a 100 Hz policy loop calls: a loaded policy (ACT's temporal ensembler is in :mod:`.ensembler`)."""
 
 from __future__ import annotations
 
-import collections
-import math
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -26,9 +24,20 @@ class ActPolicy:
     resized like the training images), and returns a (k, D) array of leader [θ, ω(, τ)] with z = 0.
     """
 
-    def __init__(self, model: ACT, stats: NormStats, device: str | torch.device = "cpu"):
+    def __init__(
+        self,
+        model: ACT,
+        stats: NormStats,
+        device: str | torch.device = "cpu",
+        *,
+        data: dict | None = None,
+        name: str = "ACT",
+    ):
         self.config: PolicyConfig = model.config
         self.stats = stats
+        # What it was trained on (task, objects, seeds, image size, camera config...), if known.
+        self.training_data = data
+        self.name = name
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         if self.device.type == "cpu":
@@ -49,7 +58,7 @@ class ActPolicy:
         # The checkpoint holds the trained backbone: no ImageNet file is read.
         model = ACT(checkpoint.config, load_backbone_weights=False)
         model.load_state_dict(checkpoint.model)
-        return cls(model, checkpoint.stats, device)
+        return cls(model, checkpoint.stats, device, data=checkpoint.data, name=str(path))
 
     @property
     def chunk_size(self) -> int:
@@ -58,6 +67,10 @@ class ActPolicy:
     @property
     def action_dim(self) -> int:
         return self.config.state_dim
+
+    @property
+    def cameras(self) -> list[str]:
+        return self.config.cameras
 
     def predict(self, follower_state: np.ndarray, images: Mapping[str, np.ndarray]) -> np.ndarray:
         """(15,) or (D,) follower state, {camera: (H, W, 3) uint8} -> (k, D) leader chunk."""
@@ -76,42 +89,3 @@ class ActPolicy:
         with torch.inference_mode():
             chunk, _, _ = self.model(state_t[None], image_t[None])
         return self.stats.unnormalize_action(chunk[0].double().cpu().numpy())
-
-
-class TemporalEnsembler:
-    """ACT's temporal ensembling: every step, average what all still-valid chunks say about that step.
-
-    A chunk predicted at step s covers steps s .. s+k-1. At step t the candidates are the chunks
-    still covering t, oldest first, weighted w_i = exp(−m·i) with i = 0 for the oldest, normalised
-    to sum to 1 (Zhao et al. 2023, m = 0.01: older predictions weigh slightly more). Call
-    :meth:`step` once per control step, with the chunk predicted at that step or None when the
-    policy was not queried.
-    """
-
-    def __init__(self, chunk_size: int, m: float = 0.01):
-        if chunk_size <= 0:
-            raise ValueError(f"chunk_size must be positive, got {chunk_size}")
-        if not math.isfinite(m) or m < 0:
-            raise ValueError(f"the ensembling rate m must be >= 0, got {m}")
-        self.chunk_size = chunk_size
-        self.m = m
-        # (chunk, age in steps) oldest first.
-        self._chunks: collections.deque[tuple[np.ndarray, int]] = collections.deque()
-
-    def reset(self) -> None:
-        self._chunks.clear()
-
-    def step(self, chunk: np.ndarray | None = None) -> np.ndarray:
-        """Adds this step's chunk (k, D) if any; returns the ensembled action (D,) for this step."""
-        if chunk is not None:
-            chunk = np.asarray(chunk, dtype=np.float64)
-            if chunk.ndim != 2 or chunk.shape[0] != self.chunk_size:
-                raise ValueError(f"a chunk must be ({self.chunk_size}, D), got {chunk.shape}")
-            self._chunks.append((chunk, 0))
-        if not self._chunks:
-            raise RuntimeError("no chunk covers this step: pass a chunk to the first step() and at least every k steps")
-        actions = np.stack([c[age] for c, age in self._chunks])  # oldest first
-        weights = np.exp(-self.m * np.arange(len(actions)))
-        action = weights @ actions / weights.sum()
-        self._chunks = collections.deque((c, age + 1) for c, age in self._chunks if age + 1 < self.chunk_size)
-        return action

@@ -12,6 +12,8 @@ import dataclasses as dc
 import math
 import os
 import random
+import signal
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,7 +25,14 @@ from biact_drake.episodes import list_episodes
 from biact_drake.policy.act import ACT, chunk_loss
 from biact_drake.policy.checkpoint import Checkpoint, git_revision, load_checkpoint, save_checkpoint
 from biact_drake.policy.config import PolicyConfig
-from biact_drake.policy.dataset import EpisodeDataset, augment_images, collate, split_episodes
+from biact_drake.policy.dataset import (
+    EpisodeDataset,
+    augment_images,
+    describe_episodes,
+    split_episodes,
+    stack_samples,
+    to_device,
+)
 from biact_drake.policy.normalization import NormStats
 
 LAST = "last.pt"
@@ -101,7 +110,7 @@ def evaluate(model: ACT, dataset: EpisodeDataset, indices: list[list[int]], conf
     model.eval()
     losses = []
     for batch_indices in indices:
-        batch = collate([dataset[i] for i in batch_indices], device)
+        batch = to_device(stack_samples([dataset[i] for i in batch_indices]), device)
         predicted, mu, logvar = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
         losses.append(chunk_loss(predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight)[1]["loss"])
     return float(np.mean(losses))
@@ -111,24 +120,93 @@ def _same_except_steps(a: PolicyConfig, b: PolicyConfig) -> list[str]:
     return [f.name for f in dc.fields(PolicyConfig) if f.name != "steps" and getattr(a, f.name) != getattr(b, f.name)]
 
 
+def step_generator(seed: int, step: int, stream: int) -> torch.Generator:
+    """The generator of one training step's draws (``stream`` 0: sample indices, 1: augmentation).
+
+    Derived from (seed, step) alone, so a resumed run draws what an uninterrupted one would, and
+    a data loader can prepare batches ahead of the step without shifting anyone's random stream.
+    """
+    (value,) = np.random.SeedSequence([seed, step, stream]).generate_state(1, dtype=np.uint64)
+    return torch.Generator().manual_seed(int(value))
+
+
+class StepBatches(torch.utils.data.Sampler):
+    """The sample indices of training steps ``start`` … ``stop`` − 1, one batch per step."""
+
+    def __init__(self, num_samples: int, batch_size: int, seed: int, start: int, stop: int):
+        self.num_samples, self.batch_size, self.seed, self.start, self.stop = num_samples, batch_size, seed, start, stop
+
+    def __len__(self) -> int:
+        return max(0, self.stop - self.start)
+
+    def __iter__(self):
+        for step in range(self.start, self.stop):
+            generator = step_generator(self.seed, step, 0)
+            yield torch.randint(self.num_samples, (self.batch_size,), generator=generator).tolist()
+
+
+class _StopRequest:
+    """Ctrl-C (SIGINT) or SIGTERM during training asks the loop to stop at the next step boundary,
+    where it writes ``last.pt``; a second signal interrupts at once. Only in the main thread (where
+    Python delivers signals); elsewhere nothing is installed."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:  # the second time: do not wait
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        return False
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped on a signal after writing ``last.pt`` at a step boundary."""
+
+    def __init__(self, step: int, path: Path):
+        super().__init__(f"training interrupted at step {step}; {path} holds it: resume with --resume")
+        self.step, self.path = step, path
+
+
 def train(
     data_dir: str | Path,
-    config: PolicyConfig,
+    config: PolicyConfig | None,
     out_dir: str | Path,
     *,
     resume: bool = False,
+    steps: int | None = None,
     device: str | None = None,
+    loader_workers: int = 1,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> TrainResult:
     """Trains ACT on the episode files in ``data_dir``, writing checkpoints and ``loss.png`` to ``out_dir``.
 
-    ``resume`` continues from ``out_dir/last.pt`` up to ``config.steps``; the config must otherwise
-    equal the checkpoint's, and the run uses the checkpoint's episode split and statistics. With
-    no validation episodes (one episode, or ``val_fraction`` 0) the fixed validation batches are
-    drawn from the training episodes, so ``best.pt`` then tracks the training fit.
+    ``resume`` continues from ``out_dir/last.pt`` up to ``steps`` (default: the config's). Its
+    config is the checkpoint's: ``config`` may be None, and if given must equal it except for
+    ``steps``. A resumed run uses the checkpoint's episode split and statistics, and continues
+    bit for bit where the run stopped: ``last.pt`` is written every ``val_every`` steps, at the
+    end, and when the run is stopped by Ctrl-C or SIGTERM (at the next step boundary); a crash
+    (an exception, a killed process) loses the steps since the last write. The checkpoint always
+    loads on the CPU (RNG states must stay CPU tensors); the model and optimiser then move to
+    ``device``. With no validation episodes (one episode, or ``val_fraction`` 0) the fixed
+    validation batches are drawn from the training episodes, so ``best.pt`` tracks the training
+    fit. ``loader_workers`` processes read and decode the next batches while the model trains
+    (0: in the training loop itself).
     """
-    config.validate()
     out_dir = Path(out_dir)
     data_dir = Path(data_dir)
     device = pick_device(device)
@@ -137,12 +215,16 @@ def train(
     if resume:
         if not last_path.is_file():
             raise FileNotFoundError(f"cannot resume: {last_path} does not exist")
-        previous = load_checkpoint(last_path, map_location=device)
-        differ = _same_except_steps(previous.config, config)
-        if differ:
-            raise ValueError(
-                f"cannot resume {last_path} with a different config (fields {differ}); only steps may change"
-            )
+        previous = load_checkpoint(last_path, map_location="cpu")
+        if config is not None:
+            differ = _same_except_steps(previous.config, config)
+            if differ:
+                raise ValueError(
+                    f"cannot resume {last_path} with a different config (fields {differ}); only steps may change"
+                )
+        config = dc.replace(
+            previous.config, steps=steps or (config.steps if config is not None else previous.config.steps)
+        )
         if previous.training is None:
             raise ValueError(f"{last_path} carries no training state to resume from")
         train_paths = [data_dir / n for n in previous.training["train_episodes"]]
@@ -151,14 +233,21 @@ def train(
         if missing:
             raise FileNotFoundError(f"cannot resume: episodes {missing[:5]} of the original run are not in {data_dir}")
         stats = previous.stats
+        data = previous.data
     else:
+        if config is None:
+            raise ValueError("train needs a config (only a resumed run takes its checkpoint's)")
+        if steps is not None:
+            config = dc.replace(config, steps=steps)
         if last_path.exists():
             raise FileExistsError(f"{last_path} exists: pass resume=True (--resume) or choose another output directory")
         paths = list_episodes(data_dir)
         if not paths:
             raise FileNotFoundError(f"no episode files (*.hdf5) in {data_dir}")
+        data = describe_episodes(paths)  # one task, one recording set-up, or a clear error
         train_paths, val_paths = split_episodes(paths, config.val_fraction, config.seed)
         stats = None
+    config.validate()
     out_dir.mkdir(parents=True, exist_ok=True)
 
     with deterministic(config.seed):
@@ -167,7 +256,6 @@ def train(
         val_set = EpisodeDataset(val_paths, config, stats) if val_paths else None
         model = ACT(config).to(device)
         optimizer = make_optimizer(model, config)
-        sampler = torch.Generator().manual_seed(config.seed)
         val_source = val_set if val_set is not None else train_set
         fixed = torch.Generator().manual_seed(config.seed + 1)
         val_indices = torch.randint(len(val_source), (config.val_batches, config.batch_size), generator=fixed).tolist()
@@ -177,7 +265,6 @@ def train(
             model.load_state_dict(previous.model)
             optimizer.load_state_dict(previous.optimizer)
             state = previous.training
-            sampler.set_state(state["sampler_rng"])
             torch.set_rng_state(state["torch_rng"])
             if device.type == "cuda" and state.get("cuda_rng") is not None:
                 torch.cuda.set_rng_state(state["cuda_rng"], device)
@@ -193,7 +280,6 @@ def train(
         def checkpoint() -> Checkpoint:
             training = {
                 **split,
-                "sampler_rng": sampler.get_state(),
                 "torch_rng": torch.get_rng_state(),
                 "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
                 "history": history,
@@ -207,32 +293,48 @@ def train(
                 git_revision=git_revision(),
                 optimizer=optimizer.state_dict(),
                 training=training,
+                data=data,
             )
 
+        loader = torch.utils.data.DataLoader(
+            train_set,
+            batch_sampler=StepBatches(len(train_set), config.batch_size, config.seed, step, config.steps),
+            collate_fn=stack_samples,
+            num_workers=loader_workers,
+            # The loader's own seed draw must not consume the global RNG (dropout, the CVAE's ε).
+            generator=torch.Generator().manual_seed(config.seed),
+            multiprocessing_context="spawn" if loader_workers > 0 else None,
+            prefetch_factor=2 if loader_workers > 0 else None,
+        )
         bar = tqdm(total=config.steps, initial=step, disable=not progress, desc="train", dynamic_ncols=True)
         try:
-            while step < config.steps:
-                indices = torch.randint(len(train_set), (config.batch_size,), generator=sampler).tolist()
-                batch = collate([train_set[i] for i in indices], device)
-                batch["images"] = augment_images(batch["images"], config, sampler)
-                parts = train_step(model, optimizer, batch, config)
-                step += 1
-                history["train_loss"].append(parts["loss"])
-                history["train_l1"].append(parts["l1"])
-                history["train_kl"].append(parts["kl"])
-                bar.update(1)
-                bar.set_postfix(loss=f"{parts['loss']:.4f}")
-                if step % config.val_every == 0 or step == config.steps:
-                    val = evaluate(model, val_source, val_indices, config, device)
-                    history["val_step"].append(step)
-                    history["val_loss"].append(val)
-                    improved = val < best
-                    best = min(best, val)
-                    ckpt = checkpoint()
-                    save_checkpoint(last_path, ckpt)
-                    if improved:
-                        save_checkpoint(best_path, ckpt)
-                    bar.write(f"step {step}: train {parts['loss']:.4f}, val {val:.4f}{' (best)' if improved else ''}")
+            with _StopRequest() as stop:
+                for samples in loader:
+                    if stop.requested:
+                        save_checkpoint(last_path, checkpoint())
+                        raise TrainingInterrupted(step, last_path)
+                    batch = to_device(samples, device)
+                    batch["images"] = augment_images(batch["images"], config, step_generator(config.seed, step, 1))
+                    parts = train_step(model, optimizer, batch, config)
+                    step += 1
+                    history["train_loss"].append(parts["loss"])
+                    history["train_l1"].append(parts["l1"])
+                    history["train_kl"].append(parts["kl"])
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{parts['loss']:.4f}")
+                    if step % config.val_every == 0 or step == config.steps:
+                        val = evaluate(model, val_source, val_indices, config, device)
+                        history["val_step"].append(step)
+                        history["val_loss"].append(val)
+                        improved = val < best
+                        best = min(best, val)
+                        ckpt = checkpoint()
+                        save_checkpoint(last_path, ckpt)
+                        if improved:
+                            save_checkpoint(best_path, ckpt)
+                        bar.write(
+                            f"step {step}: train {parts['loss']:.4f}, val {val:.4f}{' (best)' if improved else ''}"
+                        )
         finally:
             bar.close()
             train_set.close()

@@ -1,27 +1,124 @@
-"""The Bi-ACT paper's tasks: scenes, scripted operators and stage judges."""
+"""The Bi-ACT paper's tasks: scenes, scripted operators and stage judges.
+
+:data:`TASKS` is the one table of them: what a demonstration, a collection, an evaluation or a
+replay needs to know about a task comes from its :class:`Task` entry, and
+:func:`judge_run` is the one judge of a run (demonstration or policy trial) from the
+simulator's true state.
+"""
 
 from __future__ import annotations
 
-from biact_drake.station import SceneHook
+import dataclasses as dc
+from collections.abc import Callable
 
-TASKS = ("pick_place", "drawer")
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+
+from biact_drake.station import SceneHook
+from biact_drake.tasks import drawer, pick_place
+from biact_drake.tasks.grasping import GraspPlan
+from biact_drake.tasks.objects import OBJECTS, TRAINED_OBJECTS, object_body
+
+
+@dc.dataclass(frozen=True)
+class Task:
+    name: str
+    stages: tuple[str, ...]
+    # Durations of the paper's demonstrations, s.
+    duration_range: tuple[float, float]
+    # The objects a collection uses when none are named; the first is the default object.
+    default_objects: tuple[str, ...]
+    # (object, seed, home positions) -> the scripted demonstration, incl. the object's start pose.
+    make_plan: Callable[[str, int, np.ndarray], GraspPlan]
+    # (object, start pose or None) -> the scene hook.
+    make_scene: Callable[[str, RigidTransform | None], SceneHook]
+    # plant -> the scene's force system (see MakeBilateralStation's scene_forces), or None.
+    scene_forces: Callable | None
+    # Whether the scene has the drawer (its opening and derailing are judged).
+    has_drawer: bool = False
+
+    def object_pose(self, object_name: str, seed: int, home) -> RigidTransform:
+        """Where the object starts for ``seed``: the pose a collection's demonstration of that seed uses."""
+        return self.make_plan(object_name, seed, np.asarray(home, dtype=float)).object_pose
+
+    def judge(self, object_name: str, times, object_positions, openings=None, derailed: bool = False) -> dict:
+        """Stage success (in :attr:`stages` order) from the object's true positions (T × 3) at ``times``."""
+        spec = OBJECTS[object_name]
+        if self.has_drawer:
+            return drawer.judge_drawer(spec, openings, object_positions, derailed).as_dict()
+        return pick_place.judge_pick_place(spec, times, object_positions).as_dict()
+
+
+TASKS: dict[str, Task] = {
+    "pick_place": Task(
+        "pick_place",
+        pick_place.STAGES,
+        pick_place.DURATION_RANGE,
+        TRAINED_OBJECTS,
+        pick_place.make_pick_place_plan,
+        pick_place.pick_place_scene,
+        None,
+    ),
+    "drawer": Task(
+        "drawer",
+        drawer.STAGES,
+        drawer.DURATION_RANGE,
+        (drawer.DEFAULT_OBJECT,),
+        drawer.make_drawer_plan,
+        drawer.drawer_scene,
+        drawer.DrawerRails,
+        has_drawer=True,
+    ),
+}
+
+
+def get_task(name: str) -> Task:
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise ValueError(f"unknown task {name!r}; the tasks are {', '.join(TASKS)}") from None
 
 
 def scene_for(task: str, object_name: str | None = None) -> SceneHook | None:
     """The scene hook a recorded episode of ``task`` (with ``object_name``) was made in."""
-    if task == "pick_place":
-        from biact_drake.tasks.pick_place import pick_place_scene
-
-        if object_name is None:
-            raise ValueError("the pick_place task needs an object name")
-        return pick_place_scene(object_name)
-    if task == "drawer":
-        from biact_drake.tasks.drawer import DEFAULT_OBJECT, drawer_scene
-
-        return drawer_scene(object_name or DEFAULT_OBJECT)
     if task.startswith("teleop_"):  # recordings of the teleoperation scenarios
         from biact_drake.config import StationConfig
         from biact_drake.teleop import make_scenario
 
         return make_scenario(task.removeprefix("teleop_"), StationConfig()).scene
-    raise ValueError(f"unknown task {task!r}; the tasks are {', '.join(TASKS)}")
+    spec = get_task(task)
+    if object_name is None:
+        if task == "pick_place":
+            raise ValueError("the pick_place task needs an object name")
+        object_name = spec.default_objects[0]
+    return spec.make_scene(object_name, None)
+
+
+def judge_run(task: Task, object_name: str, station, root_context, times: np.ndarray, plant_states: np.ndarray):
+    """Judges a run of ``task`` in ``station`` (either station; its context ``root_context`` at the
+    run's end) from the plant's states (T × (nq + nv)) sampled at ``times`` (100 Hz).
+
+    The one judge of demonstrations and policy trials alike: the object's (and drawer's) true
+    positions, never what an operator or a policy believes. Returns (stages, object positions T × 3).
+    """
+    plant = station.GetSubsystemByName("plant")
+    positions = object_positions(plant, object_name, plant_states)
+    openings, derailed = None, False
+    if task.has_drawer:
+        slide = plant.GetJointByName("slide", plant.GetModelInstanceByName("drawer"))
+        openings = plant_states[:, slide.position_start()]
+        rails = station.GetSubsystemByName("scene_forces")
+        derailed = rails.derailed(rails.GetMyContextFromRoot(root_context))
+    return task.judge(object_name, times, positions, openings, derailed), positions
+
+
+def object_positions(plant: MultibodyPlant, object_name: str, plant_states: np.ndarray) -> np.ndarray:
+    """The object's centre in the world (T × 3) at each of the plant's states (T × (nq + nv))."""
+    body = object_body(plant, object_name)
+    context = plant.CreateDefaultContext()
+    positions = []
+    for x in plant_states:
+        plant.SetPositionsAndVelocities(context, x)
+        positions.append(body.EvalPoseInWorld(context).translation())
+    return np.array(positions).reshape(-1, 3)

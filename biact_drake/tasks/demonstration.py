@@ -14,9 +14,8 @@ from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import Episode
 from biact_drake.recorder import AddEpisodeRecorder
 from biact_drake.station import MakeBilateralStation
-from biact_drake.tasks import drawer, pick_place
+from biact_drake.tasks import get_task, judge_run
 from biact_drake.tasks.grasping import GraspPlan, ScriptedGraspOperator
-from biact_drake.tasks.objects import OBJECTS, object_body
 
 JUDGE_PERIOD = 0.01  # s: the judges read the true state on the 100 Hz grid
 
@@ -61,16 +60,10 @@ def run_demonstration(
     object, seed, duration and ``success_<stage>`` of each stage.
     """
     config = config or StationConfig()
-    if task == "pick_place":
-        object_name = object_name or "softball"
-        plan = plan or pick_place.make_pick_place_plan(object_name, seed, config.initial_positions)
-        scene, scene_forces = pick_place.pick_place_scene(object_name, plan.object_pose), None
-    elif task == "drawer":
-        object_name = object_name or drawer.DEFAULT_OBJECT
-        plan = plan or drawer.make_drawer_plan(object_name, seed, config.initial_positions)
-        scene, scene_forces = drawer.drawer_scene(object_name, plan.object_pose), drawer.DrawerRails
-    else:
-        raise ValueError(f"unknown task {task!r}; the tasks are pick_place, drawer")
+    spec = get_task(task)
+    object_name = object_name or spec.default_objects[0]
+    plan = plan or spec.make_plan(object_name, seed, np.asarray(config.initial_positions, dtype=float))
+    scene, scene_forces = spec.make_scene(object_name, plan.object_pose), spec.scene_forces
     if record and cameras is None:
         cameras = CameraConfig()
     operator = ScriptedGraspOperator(plan)
@@ -103,23 +96,7 @@ def run_demonstration(
     context = simulator.get_context()
     signals = {name: log.FindLog(context).data().T.copy() for name, log in loggers.items()}
     times = loggers["plant_state"].FindLog(context).sample_times()
-    plant = station.GetSubsystemByName("plant")
-    body = object_body(plant, object_name)
-    plant_context = plant.CreateDefaultContext()
-    positions = []
-    for x in signals["plant_state"]:
-        plant.SetPositionsAndVelocities(plant_context, x)
-        positions.append(body.EvalPoseInWorld(plant_context).translation())
-    positions = np.array(positions)
-    spec = OBJECTS[object_name]
-    if task == "pick_place":
-        stages = pick_place.judge_pick_place(spec, times, positions).as_dict()
-    else:
-        slide = plant.GetJointByName("slide", plant.GetModelInstanceByName("drawer"))
-        openings = signals["plant_state"][:, slide.position_start()]
-        rails = station.GetSubsystemByName("scene_forces")
-        derailed = rails.derailed(rails.GetMyContextFromRoot(context))
-        stages = drawer.judge_drawer(spec, openings, positions, derailed).as_dict()
+    stages, positions = judge_run(spec, object_name, station, context, times, signals["plant_state"])
     episode = None
     if episode_recorder is not None:
         attrs = {"task": task, "object": object_name, "seed": seed, "duration_s": duration}

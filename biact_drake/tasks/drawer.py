@@ -106,9 +106,19 @@ class DrawerRails(LeafSystem):
         output.SetFromVector(force)
 
 
+# The pads grip the handle's outer part: 20 mm wide, centred on its middle they would reach within
+# 5 mm of the drawer's front, which the joint-space descent onto the handle bulges into.
+GRIP_FROM_MIDDLE = 0.006
+
+
 def handle_x(opening: float) -> float:
     """World x of the handle's middle at a given drawer opening."""
     return CABINET_X - opening - HANDLE_PROTRUSION / 2
+
+
+def handle_grip_x(opening: float) -> float:
+    """World x where the gripper point grips the handle at a given drawer opening."""
+    return handle_x(opening) - GRIP_FROM_MIDDLE
 
 
 def make_drawer_plan(object_name: str, seed: int, home, *, opening: float | None = None) -> GraspPlan:
@@ -150,15 +160,15 @@ def make_drawer_plan(object_name: str, seed: int, home, *, opening: float | None
     def pose(x, y, z, gripper):
         return np.append(reachable_ik([x, y, z]), gripper)
 
-    hx_closed = handle_x(0.0)
+    hx_closed, hx_open = handle_grip_x(0.0), handle_grip_x(opening)
     points = [
         home,
         pose(hx_closed, handle_y, HANDLE_Z + 0.05, handle_open),  # above the handle
         pose(hx_closed, handle_y, HANDLE_Z, handle_open),  # at the handle
         pose(hx_closed, handle_y, HANDLE_Z, handle_open),  # gripping it (reactive)
-        pose(handle_x(opening), handle_y, HANDLE_Z, handle_open),  # pulled open
-        pose(handle_x(opening), handle_y, HANDLE_Z, handle_open),  # letting go
-        pose(handle_x(opening), handle_y, HANDLE_Z + 0.05, object_open),  # up
+        pose(hx_open, handle_y, HANDLE_Z, handle_open),  # pulled open
+        pose(hx_open, handle_y, HANDLE_Z, handle_open),  # letting go
+        pose(hx_open, handle_y, HANDLE_Z + 0.05, object_open),  # up
         pose(*object_xy, grasp_z + hover, object_open),  # above the object
         pose(*object_xy, grasp_z, object_open),  # at the object
         pose(*object_xy, grasp_z, object_open),  # gripping it (reactive)

@@ -15,7 +15,7 @@ import dataclasses as dc
 import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import ModelInstanceIndex, PrismaticSpring
+from pydrake.multibody.tree import ModelInstanceIndex, PrismaticSpring, QuaternionFloatingJoint
 
 # Point-contact stiffness (N/m) per hardness class; the finger pads are far stiffer, so the
 # object's compliance is what the grip feels.
@@ -28,6 +28,12 @@ LOBES = ((0.55, 0.0, 0.10, 0.45), (-0.50, 0.30, 0.05, 0.45), (0.0, -0.55, 0.15, 
 LOBED_BASE = (0.45, 0.15, -0.80)
 LOBED_FOOT = LOBED_BASE[1] / 2 - LOBED_BASE[2]
 HARDNESS_STIFFNESS = {"very soft": 800.0, "soft": 1500.0, "medium": 4000.0, "hard-ish": 8000.0, "very hard": 30000.0}
+# Rolling resistance, the same for every object: a viscous torque −d·ω on the object's rotation
+# (its free joint's angular damping, N·m·s). Drake's contact has no rolling resistance, so without
+# it a released ball rolls at a constant 1-2 cm/s until the rim stops it. With d = 1e-4 a rolling
+# ball's speed decays with a time constant of m·(1 + 2/5)·r²/d: 0.02 s for the foam ball, 0.5 s for
+# the softball, the heaviest ball. In the air the torque is too small to matter (< 1e-4 N·m).
+ROLLING_DAMPING = 1e-4
 
 
 @dc.dataclass(frozen=True)
@@ -170,13 +176,27 @@ def _slosh_damping(mass: float) -> float:
     return 2 * SLOSH_DAMPING_RATIO * np.sqrt(_slosh_stiffness(mass) * mass)
 
 
+def check_objects(names) -> list[str]:
+    """The names, if every one is one of the nine objects; else a ValueError listing them."""
+    names = list(names)
+    unknown = [name for name in names if name not in OBJECTS]
+    if unknown or not names:
+        raise ValueError(f"unknown objects {unknown}; the objects are {', '.join(OBJECTS)}")
+    return names
+
+
 def add_object(plant: MultibodyPlant, parser: Parser, name: str) -> ModelInstanceIndex:
-    """Adds the named object as a free body (its pose is set in the context) and its springs."""
+    """Adds the named object as a free body with rolling resistance (:data:`ROLLING_DAMPING`) and its
+    springs; :func:`set_default_object_pose` places it."""
     try:
         spec = OBJECTS[name]
     except KeyError:
         raise ValueError(f"unknown object {name!r}; the objects are {', '.join(OBJECTS)}") from None
     (instance,) = parser.AddModelsFromString(object_sdf(spec), "sdf")
+    body = plant.GetBodyByName("body", instance)
+    plant.AddJoint(
+        QuaternionFloatingJoint(f"{name}_free", plant.world_frame(), body.body_frame(), angular_damping=ROLLING_DAMPING)
+    )
     if spec.liquid_fraction > 0:
         m = spec.mass * spec.liquid_fraction
         for joint in ("slosh_x", "slosh_y"):
@@ -186,3 +206,8 @@ def add_object(plant: MultibodyPlant, parser: Parser, name: str) -> ModelInstanc
 
 def object_body(plant: MultibodyPlant, name: str):
     return plant.GetBodyByName("body", plant.GetModelInstanceByName(name))
+
+
+def set_default_object_pose(plant: MultibodyPlant, name: str, X_WO) -> None:
+    """Where the object starts (its free joint's default pose), before the plant is finalized."""
+    plant.GetJointByName(f"{name}_free", plant.GetModelInstanceByName(name)).SetDefaultPose(X_WO)

@@ -23,7 +23,7 @@ from biact_drake.operator import WaypointPlan
 from biact_drake.resources import model_url
 from biact_drake.tasks.grasping import Grasp, GraspPlan
 from biact_drake.tasks.kinematics import gripper_angle_for_gap, reachable_ik
-from biact_drake.tasks.objects import OBJECTS, ObjectSpec, add_object, object_body
+from biact_drake.tasks.objects import OBJECTS, ObjectSpec, add_object, set_default_object_pose
 
 STAND_XY = np.array([0.13, -0.1425])
 CIRCLE_XY = np.array([0.13, 0.1425])
@@ -73,7 +73,7 @@ def add_object_on_stand(plant: MultibodyPlant, parser: Parser, object_name: str,
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("stand", stand), RigidTransform([*STAND_XY, 0.0]))
     add_object(plant, parser, object_name)
     X_WO = pose if pose is not None else RigidTransform([*STAND_XY, rest_height_on_stand(OBJECTS[object_name]) + 0.001])
-    plant.SetDefaultFloatingBaseBodyPose(object_body(plant, object_name), X_WO)
+    set_default_object_pose(plant, object_name, X_WO)
 
 
 def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
@@ -100,6 +100,10 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
     lift = rng.uniform(0.05, 0.07)
     gripper_open = gripper_angle_for_gap(spec.diameter + rng.uniform(0.010, 0.014))
     place_xy = CIRCLE_XY + rng.uniform(-0.004, 0.004, size=2)
+    # After the release the pads rise 2-3 cm clear of the placed object's top before the arm swings
+    # home: lower, the swing's fingers can brush the object (a 66 mm softball) off its place.
+    placed_top = spec.rest_height + grasp_offset(spec) + top_above_grip
+    clear_z = max(release_z + lift, placed_top + PAD_HALF_LENGTH + rng.uniform(0.02, 0.03))
 
     def pose(xy, z, gripper):
         return np.append(reachable_ik([xy[0], xy[1], z]), gripper)
@@ -113,7 +117,7 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
         pose(place_xy, release_z + lift, gripper_open),  # above the circle
         pose(place_xy, release_z, gripper_open),  # at the release height
         pose(place_xy, release_z, gripper_open),  # opening
-        pose(place_xy, release_z + lift, gripper_open),  # clear of the object
+        pose(place_xy, clear_z, gripper_open),  # clear of the object
         home,
     ]
     times = start + np.concatenate([[0.0], np.cumsum(phases)])

@@ -1,0 +1,269 @@
+"""The Bi-ACT policy as a Drake system: it replaces the leader and commands the follower at 100 Hz.
+
+Diagram (names as added by :func:`biact_drake.station.MakeAutonomousStation`)::
+
+    follower_state_filtered (15) ──┐
+    gripper_image, overhead_image ─┴─► policy (100 Hz) ─command_step─► command_hold (1 kHz, C++) ─leader_command─► controller
+                                             └───────command (zoh)──────────────────────────────────────────────►
+
+The policy is anything with ``chunk_size`` (k), ``action_dim`` (D: 15 for Bi-ACT, 10 without
+force) and ``predict(follower_state, images) -> (k, D)`` in physical units, e.g. an
+:class:`~biact_drake.policy.inference.ActPolicy`. A policy whose chunks depend on the step rather
+than on what it sees (the oracle, :class:`~biact_drake.policy.oracle.ReplayPolicy`) has
+``predict_at(step, follower_state, images)`` instead; the system passes it the policy step.
+
+All work happens in one periodic unrestricted update at the policy rate: query (rendering the
+images only then), execute a chunk or ensemble, check the command, and set the hold. Everything
+that changes lives in the context (the chunk or the ensembler's sums, the last command, the
+counters), so a context can be cloned, reset and reused for the next trial.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageRgba8U
+
+from biact_drake.arm import TRANSMISSION, ArmJoints
+from biact_drake.cameras import rgb_array
+from biact_drake.config import ARM_STATE_SIZE, MODEL_JOINTS, NUM_JOINTS, ExecutionConfig, NominalModelConfig
+from biact_drake.episodes import CAMERA_NAMES
+from biact_drake.observers import discrete_affine_system
+from biact_drake.policy.ensembler import TemporalEnsembler
+
+_log = logging.getLogger(__name__)
+
+# The counters of a run, in the order of the system's ``counts`` output.
+COUNTERS = ("steps", "queries", "renders", "held_steps", "rejected_chunks")
+_STEPS, _QUERIES, _RENDERS, _HELD, _REJECTED, _CHUNK_INDEX, _WARNED = range(7)
+
+
+class PolicyError(RuntimeError):
+    """The policy failed (raised, or returned a chunk of the wrong shape) during a simulation."""
+
+
+def command_limits(
+    plant: MultibodyPlant, arm: ArmJoints, nominal: NominalModelConfig, execution: ExecutionConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) bounds of a safe leader command [θ, ω, τ] (15 each) for ``arm``.
+
+    θ: the joints' position limits (motor side) widened by ``position_margin``; ω: their velocity
+    limits plus ``velocity_margin``; τ: the controller's torque limit K_tn · I_max.
+    """
+    joints = [plant.GetJointByName(name, arm.instance) for name in MODEL_JOINTS]
+    position_low = np.array([j.position_lower_limits()[0] for j in joints]) / TRANSMISSION
+    position_high = np.array([j.position_upper_limits()[0] for j in joints]) / TRANSMISSION
+    velocity = np.array([j.velocity_upper_limits()[0] for j in joints]) / TRANSMISSION
+    torque = np.full(NUM_JOINTS, nominal.torque_constant * nominal.current_limit)
+    lower = np.concatenate([position_low - execution.position_margin, -velocity - execution.velocity_margin, -torque])
+    upper = np.concatenate([position_high + execution.position_margin, velocity + execution.velocity_margin, torque])
+    return lower, upper
+
+
+class BiActPolicySystem(LeafSystem):
+    """A policy replacing the leader: follower state + camera images → the leader command, at 100 Hz.
+
+    .. pydrake_system::
+
+        name: BiActPolicySystem
+        input_ports:
+        - follower_state
+        - gripper_image
+        - overhead_image
+        output_ports:
+        - command
+        - command_step
+        - counts
+
+    ``follower_state`` is the follower's [θ, ω̂, τ̂] as the policy was trained on it (τ̂ through the
+    recorder's low-pass); one ``<camera>_image`` (``ImageRgba8U``) per camera the policy uses,
+    evaluated only in the updates that query. ``command`` is the leader command [θ, ω, τ] (15) of
+    the current period: with the zero-order hold, what the controller follows; with the
+    first-order hold, where the hold's ramp arrives at the next update, while ``command_step`` is
+    the ramp's increment per control period (see :func:`AddCommandHold`). A w/o-force policy
+    (D = 10) commands τ = 0. ``counts`` holds :data:`COUNTERS`.
+
+    Safety: a command that is not finite or lies outside ``limits`` never leaves the system; the
+    last safe command is held (θ and τ kept, ω = 0), the step is counted in ``held_steps``, and
+    the first such step of a run is logged as a warning. A chunk with a non-finite entry never
+    enters the ensembler (``rejected_chunks``).
+    """
+
+    def __init__(
+        self,
+        policy,
+        execution: ExecutionConfig,
+        *,
+        initial_command: np.ndarray,
+        limits: tuple[np.ndarray, np.ndarray],
+        control_period: float,
+        cameras: Sequence[str] | None = None,
+        name: str = "policy",
+    ):
+        super().__init__()
+        execution.validate()
+        self.set_name(name)
+        self.policy = policy
+        self.execution = execution
+        self.chunk_size = int(policy.chunk_size)
+        self.action_dim = int(policy.action_dim)
+        if self.action_dim not in (2 * NUM_JOINTS, ARM_STATE_SIZE):
+            raise ValueError(f"a policy's action_dim must be 15 ([θ, ω, τ]) or 10 ([θ, ω]), got {self.action_dim}")
+        if execution.execute_steps > self.chunk_size:
+            raise ValueError(
+                f"execution.execute_steps {execution.execute_steps} exceeds the chunk size {self.chunk_size}"
+            )
+        self.execute_steps = execution.execute_steps or self.chunk_size
+        self.period = 1.0 / execution.rate_hz
+        ratio = self.period / control_period
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(f"the policy period {self.period} s must be a whole multiple of the control period")
+        self.control_steps = round(ratio)
+        self.lower, self.upper = (np.asarray(b, dtype=float) for b in limits)
+        initial_command = np.asarray(initial_command, dtype=float)
+        if not self._safe(initial_command):
+            raise ValueError("the initial command is outside the command limits")
+        self.camera_names = tuple(cameras if cameras is not None else getattr(policy, "cameras", CAMERA_NAMES))
+        self._policy_name = getattr(policy, "name", type(policy).__name__)
+        self._predict_at = getattr(policy, "predict_at", None)
+
+        k, d = self.chunk_size, self.action_dim
+        self._command = self.DeclareDiscreteState(initial_command)
+        self._step = self.DeclareDiscreteState(np.zeros(ARM_STATE_SIZE))
+        # Chunk mode: the chunk being executed. Ensemble mode: the ensembler's running sums.
+        self._chunk = self.DeclareDiscreteState(np.zeros(k * d))
+        self._covered = self.DeclareDiscreteState(np.zeros(k))  # ensemble mode: the ensembler's counts
+        counters = np.zeros(7)
+        counters[_CHUNK_INDEX] = self.execute_steps  # the first update queries
+        self._counters = self.DeclareDiscreteState(counters)
+
+        self.follower_state_input = self.DeclareVectorInputPort("follower_state", ARM_STATE_SIZE)
+        self.image_inputs = {
+            camera: self.DeclareAbstractInputPort(f"{camera}_image", Value(ImageRgba8U()))
+            for camera in self.camera_names
+        }
+        self.command_output = self.DeclareStateOutputPort("command", self._command)
+        self.command_step_output = self.DeclareStateOutputPort("command_step", self._step)
+        self.counts_output = self.DeclareVectorOutputPort(
+            "counts", len(COUNTERS), self._calc_counts, {self.discrete_state_ticket(self._counters)}
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
+
+    # --- reading a run -------------------------------------------------------------------------
+
+    def counts(self, root_context) -> dict[str, int]:
+        """The run's counters (:data:`COUNTERS`) in a diagram context."""
+        values = self.GetMyContextFromRoot(root_context).get_discrete_state(self._counters).value()
+        return {name: int(values[i]) for i, name in enumerate(COUNTERS)}
+
+    def _calc_counts(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._counters).value()[: len(COUNTERS)])
+
+    # --- the 100 Hz update -----------------------------------------------------------------------
+
+    def _safe(self, command: np.ndarray) -> bool:
+        return bool(np.all(np.isfinite(command)) and np.all(command >= self.lower) and np.all(command <= self.upper))
+
+    def _query(self, context, step: int) -> np.ndarray:
+        images = {camera: rgb_array(port.Eval(context)) for camera, port in self.image_inputs.items()}
+        state = np.array(self.follower_state_input.Eval(context))
+        time = context.get_time()
+        try:
+            if self._predict_at is not None:
+                chunk = self._predict_at(step, state, images)
+            else:
+                chunk = self.policy.predict(state, images)
+        except Exception as error:
+            raise PolicyError(
+                f"policy {self._policy_name} raised at t = {time:.3f} s (step {step}): {type(error).__name__}: {error}"
+            ) from error
+        chunk = np.asarray(chunk, dtype=np.float64)
+        if chunk.shape != (self.chunk_size, self.action_dim):
+            raise PolicyError(
+                f"policy {self._policy_name} returned a chunk of shape {chunk.shape} at t = {time:.3f} s; "
+                f"expected ({self.chunk_size}, {self.action_dim})"
+            )
+        return chunk
+
+    def _as_command(self, action: np.ndarray | None) -> np.ndarray | None:
+        """A (D,) action as a 15-d leader command (τ = 0 for a w/o-force policy)."""
+        if action is None or self.action_dim == ARM_STATE_SIZE:
+            return action
+        return np.concatenate([action, np.zeros(NUM_JOINTS)])
+
+    def _update(self, context, state):
+        counters = np.array(context.get_discrete_state(self._counters).value())
+        step = int(counters[_STEPS])
+        k, d = self.chunk_size, self.action_dim
+        previous = np.array(context.get_discrete_state(self._command).value())
+        chunk = np.array(context.get_discrete_state(self._chunk).value()).reshape(k, d)
+
+        if self.execution.mode == "chunk":
+            index = int(counters[_CHUNK_INDEX])
+            if index >= self.execute_steps:
+                chunk = self._query(context, step)
+                counters[_QUERIES] += 1
+                counters[_RENDERS] += bool(self.image_inputs)
+                index = 0
+            now, following = chunk[index], chunk[min(index + 1, k - 1)]
+            counters[_CHUNK_INDEX] = index + 1
+        else:
+            ensembler = TemporalEnsembler(k, self.execution.ensemble_rate)
+            ensembler.set_state(chunk, context.get_discrete_state(self._covered).value())
+            new = self._query(context, step)
+            counters[_QUERIES] += 1
+            counters[_RENDERS] += bool(self.image_inputs)
+            if np.all(np.isfinite(new)):
+                ensembler.add(new)
+            else:
+                counters[_REJECTED] += 1
+            now = ensembler.peek(0)
+            if now is not None:
+                ensembler.step()
+            following = ensembler.peek(0)
+            state.get_mutable_discrete_state(self._covered).set_value(ensembler.counts.astype(float))
+            chunk = ensembler.sums
+
+        # With the first-order hold the command is where the ramp arrives at the next update.
+        target = self._as_command(following if self.execution.hold == "foh" else now)
+        if target is None or not self._safe(target):
+            if not counters[_WARNED]:
+                _log.warning(
+                    "policy %s: an unsafe command at t = %.3f s (non-finite or beyond the limits) was replaced by "
+                    "the last safe one; later ones are counted in held_steps",
+                    self._policy_name,
+                    context.get_time(),
+                )
+                counters[_WARNED] = 1
+            counters[_HELD] += 1
+            target = previous.copy()
+            target[NUM_JOINTS : 2 * NUM_JOINTS] = 0.0
+        ramp = (target - previous) / self.control_steps if self.execution.hold == "foh" else np.zeros(ARM_STATE_SIZE)
+        counters[_STEPS] += 1
+        state.get_mutable_discrete_state(self._command).set_value(target)
+        state.get_mutable_discrete_state(self._step).set_value(ramp)
+        state.get_mutable_discrete_state(self._chunk).set_value(np.asarray(chunk, dtype=float).ravel())
+        state.get_mutable_discrete_state(self._counters).set_value(counters)
+
+
+def MakeCommandHold(initial_command: np.ndarray, control_period: float):
+    """The first-order hold between policy commands, at the control rate, in C++.
+
+    State x (15) is the command the controller follows; each control step x⁺ = x + u, where u is
+    the policy's ``command_step`` (its command's change over the policy period, divided by the
+    number of control steps in it), so x runs linearly from one command to the next and arrives
+    exactly at the policy's next update. Output [θ, ω, τ] = [x_θ, u_θ / h, x_τ]: ω is the slope of
+    the θ ramp (consistent with the reference the controller sees, not the predicted ω).
+    """
+    n = NUM_JOINTS
+    h = float(control_period)
+
+    def output(x, u):
+        return np.concatenate([x[:n], u[:n] / h, x[2 * n :]])
+
+    return discrete_affine_system(lambda x, u: x + u, output, ARM_STATE_SIZE, ARM_STATE_SIZE, h, initial_command)

@@ -1,0 +1,232 @@
+"""Autonomous mode: the policy system's rates, holds and safety, the force channel, and the station."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, CameraConfig, ExecutionConfig, StationConfig
+from biact_drake.policy.ensembler import TemporalEnsembler
+from biact_drake.policy.system import PolicyError
+from biact_drake.station import MakeAutonomousStation
+from biact_drake.tasks import get_task
+
+SMALL_CAMERAS = CameraConfig(height=48, width=64)
+HOME = np.asarray(StationConfig().initial_positions)
+
+
+class ScriptedPolicy:
+    """A test double: a chunk that moves the arm slowly from where the follower is, counted calls."""
+
+    cameras = ("gripper", "overhead")
+
+    def __init__(self, chunk_size=10, action_dim=ARM_STATE_SIZE, corrupt=None):
+        self.chunk_size, self.action_dim = chunk_size, action_dim
+        self.calls, self.corrupt = 0, corrupt
+        self.image_shapes = set()
+
+    def predict(self, state, images):
+        self.calls += 1
+        self.image_shapes |= {image.shape for image in images.values()}
+        chunk = np.zeros((self.chunk_size, self.action_dim))
+        chunk[:, :NUM_JOINTS] = state[:NUM_JOINTS] + 0.001 * np.arange(1, self.chunk_size + 1)[:, None]
+        if self.corrupt is not None:
+            chunk = self.corrupt(chunk, self.calls)
+        return chunk
+
+
+def _station(policy, execution=None, *, cameras=SMALL_CAMERAS, **kwargs):
+    pick_place = get_task("pick_place")
+    pose = pick_place.object_pose("foam_ball", 1, HOME)
+    return MakeAutonomousStation(
+        StationConfig(),
+        policy=policy,
+        execution=execution or ExecutionConfig(),
+        scene=pick_place.make_scene("foam_ball", pose),
+        cameras=cameras,
+        **kwargs,
+    )
+
+
+def _run(station, seconds, *logged):
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("station", station)
+    logs = {name: LogVectorOutput(station.GetOutputPort(name), builder, 0.001) for name in logged}
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    simulator.AdvanceTo(seconds)
+    context = simulator.get_context()
+    return context, {name: log.FindLog(context).data().T for name, log in logs.items()}
+
+
+@pytest.mark.parametrize("mode", ["chunk", "ensemble"])
+def test_rates_queries_and_renders_are_counted(mode):
+    policy = ScriptedPolicy(chunk_size=10)
+    station = _station(policy, ExecutionConfig(mode=mode))
+    context, _ = _run(station, 1.0)  # one simulated second: updates at t = 0, …, 0.999 and 0, …, 0.99
+    counts = station.GetSubsystemByName("policy").counts(context)
+    assert station.GetSubsystemByName("controller").update_count(context) == 1000
+    assert counts["steps"] == 100
+    assert counts["queries"] == (10 if mode == "chunk" else 100) == policy.calls
+    assert counts["renders"] == counts["queries"]
+    assert policy.image_shapes == {(48, 64, 3)}
+    # Nothing but the policy reads the cameras, so images are rendered only when it queries.
+    readers = {
+        reader.get_name()
+        for (reader, _), (source, port) in station.connection_map().items()
+        if source.get_output_port(port).get_name() == "color_image"
+    }
+    assert readers == {"policy"}
+
+
+def test_chunk_mode_executes_only_execute_steps_of_each_chunk():
+    policy = ScriptedPolicy(chunk_size=10)
+    station = _station(policy, ExecutionConfig(execute_steps=4))
+    context, _ = _run(station, 0.4)
+    assert station.GetSubsystemByName("policy").counts(context)["queries"] == 10
+
+
+def test_first_order_hold_ramps_to_the_next_command_with_a_consistent_velocity():
+    target = np.concatenate([HOME + 0.05, np.zeros(NUM_JOINTS), np.full(NUM_JOINTS, 0.2)])
+
+    class Step:
+        chunk_size, action_dim, cameras = 5, ARM_STATE_SIZE, ()
+
+        def predict(self, state, images):
+            return np.tile(target, (5, 1))
+
+    for hold in ("foh", "zoh"):
+        station = _station(Step(), ExecutionConfig(hold=hold), cameras=None)
+        _, logs = _run(station, 0.025, "leader_command")
+        command = logs["leader_command"]
+        if hold == "foh":
+            # t = 0 … 0.01: from home to the chunk's next entry in ten equal steps, ω the line's slope.
+            start = np.concatenate([HOME, np.zeros(2 * NUM_JOINTS)])
+            expected = start + np.linspace(0, 1, 11)[:, None] * (target - start)
+            np.testing.assert_allclose(command[:11, :NUM_JOINTS], expected[:, :NUM_JOINTS], atol=1e-12)
+            np.testing.assert_allclose(command[:11, 10:], expected[:, 10:], atol=1e-12)
+            np.testing.assert_allclose(command[1:10, NUM_JOINTS : 2 * NUM_JOINTS], 0.05 / 0.01, rtol=1e-9)
+            np.testing.assert_allclose(command[12:], np.tile(target, (len(command) - 12, 1)), atol=1e-12)
+        else:
+            np.testing.assert_allclose(command[1:], np.tile(target, (len(command) - 1, 1)), atol=1e-12)
+
+
+def test_the_force_channel_acts_on_the_commanded_torque_only_in_bi_act():
+    """Perturbing the τ of the command moves a Bi-ACT follower and does nothing without force."""
+
+    def follower_motion(force_channel: bool, tau: float) -> np.ndarray:
+        station = _station(None, cameras=None, force_channel=force_channel)
+        command = np.concatenate([HOME, np.zeros(NUM_JOINTS), np.full(NUM_JOINTS, tau)])
+        builder = DiagramBuilder()
+        builder.AddNamedSystem("station", station)
+        source = builder.AddSystem(TrajectorySource(PiecewisePolynomial(command.reshape(-1, 1))))
+        builder.Connect(source.get_output_port(), station.GetInputPort("leader_command"))
+        log = LogVectorOutput(station.GetOutputPort("plant_state"), builder, 0.01)
+        simulator = Simulator(builder.Build())
+        simulator.AdvanceTo(0.3)
+        return log.FindLog(simulator.get_context()).data().T
+
+    without = [follower_motion(False, tau) for tau in (0.0, 0.3)]
+    np.testing.assert_array_equal(without[0], without[1])
+    with_force = [follower_motion(True, tau) for tau in (0.0, 0.3)]
+    assert np.abs(with_force[0] - with_force[1]).max() > 1e-3
+
+
+def test_a_w_o_force_policy_runs_with_the_force_channel_off():
+    station = _station(ScriptedPolicy(action_dim=2 * NUM_JOINTS))
+    law = station.GetSubsystemByName("controller").GetSubsystemByName("law")
+    gain = law.D()  # rows: follower currents; columns: [follower estimates (20), leader command (15)]
+    np.testing.assert_array_equal(gain[:, 20 + 2 * NUM_JOINTS :], 0.0)
+    np.testing.assert_array_equal(gain[:, 2 * NUM_JOINTS : 3 * NUM_JOINTS], 0.0)
+    bi_act = _station(ScriptedPolicy()).GetSubsystemByName("controller").GetSubsystemByName("law").D()
+    assert np.abs(bi_act[:, 20 + 2 * NUM_JOINTS :]).max() > 0
+
+
+def _nan(chunk, calls):
+    if calls >= 3:
+        chunk[:] = np.nan
+    return chunk
+
+
+def _runaway(chunk, calls):
+    if calls >= 3:
+        chunk[:, 1] = 3.0  # the shoulder far beyond its 1.57 rad limit
+        chunk[:, 10:] = 40.0  # and a torque no motor has
+    return chunk
+
+
+@pytest.mark.parametrize("mode", ["chunk", "ensemble"])
+@pytest.mark.parametrize("corrupt", [_nan, _runaway], ids=["nan", "out_of_range"])
+def test_unsafe_predictions_never_reach_the_motors(mode, corrupt, caplog):
+    from biact_drake.evaluate import _follower_joints, _joint_limits
+
+    station = _station(ScriptedPolicy(chunk_size=10, corrupt=corrupt), ExecutionConfig(mode=mode))
+    with caplog.at_level(logging.WARNING, logger="biact_drake.policy.system"):
+        context, logs = _run(station, 0.6, "plant_state", "current", "leader_command")
+    counts = station.GetSubsystemByName("policy").counts(context)
+    # From the third query on, every chunk is unsafe.
+    assert counts["steps"] == 60
+    if mode == "chunk":  # queries at steps 0, 10, 20, …: steps 20-59 are held
+        assert counts["held_steps"] == 40
+    elif corrupt is _runaway:  # queries every step; from step 2 the average is out of range
+        assert counts["held_steps"] == 58
+    else:  # non-finite chunks never enter the ensembler: the chunks of steps 0 and 1 cover steps
+        # up to 10, and the first-order hold's target at step 10 (step 11) is already unknown
+        assert counts["rejected_chunks"] == 58 and counts["held_steps"] == 50
+    assert sum("unsafe command" in r.message for r in caplog.records) == 1  # warned once
+    command = logs["leader_command"]
+    assert np.all(np.isfinite(command)) and np.all(np.abs(command[:, 10:]) < 6)
+    assert np.abs(logs["current"]).max() <= StationConfig().nominal.current_limit + 1e-9
+    plant = station.GetSubsystemByName("plant")
+    indices, lower, upper = _joint_limits(plant, _follower_joints(plant))
+    theta = logs["plant_state"][:, indices]
+    assert np.all(theta >= lower - 0.01) and np.all(theta <= upper + 0.01)
+    # θ is held and ω = 0 from the first held step on.
+    held = command[250:]
+    np.testing.assert_allclose(held[:, NUM_JOINTS : 2 * NUM_JOINTS], 0.0, atol=1e-12)
+    np.testing.assert_allclose(held[:, :NUM_JOINTS] - held[-1, :NUM_JOINTS], 0.0, atol=1e-12)
+
+
+def test_an_exception_in_the_policy_names_the_time_and_the_policy():
+    def boom(chunk, calls):
+        if calls == 2:
+            raise RuntimeError("out of memory")
+        return chunk
+
+    with pytest.raises(PolicyError, match=r"ScriptedPolicy raised at t = 0\.100 s.*out of memory"):
+        _run(_station(ScriptedPolicy(corrupt=boom)), 0.3)
+    with pytest.raises(PolicyError, match=r"shape \(3, 15\)"):
+        _run(_station(ScriptedPolicy(corrupt=lambda chunk, calls: chunk[:3])), 0.05)
+
+
+def test_a_context_is_reset_and_reused_for_the_next_trial():
+    policy = ScriptedPolicy(chunk_size=10)
+    station = _station(policy, ExecutionConfig(mode="ensemble"))
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("station", station)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    initial = simulator.get_context().Clone()
+    simulator.AdvanceTo(0.2)
+    first = station.GetOutputPort("plant_state").Eval(station.GetMyContextFromRoot(simulator.get_context())).copy()
+    simulator.get_mutable_context().SetTimeStateAndParametersFrom(initial)
+    simulator.Initialize()
+    assert station.GetSubsystemByName("policy").counts(simulator.get_context())["steps"] == 0
+    simulator.AdvanceTo(0.2)
+    second = station.GetOutputPort("plant_state").Eval(station.GetMyContextFromRoot(simulator.get_context()))
+    np.testing.assert_array_equal(first, second)
+
+
+def test_the_ensembler_peeks_the_next_step_without_consuming_it():
+    ensembler = TemporalEnsembler(chunk_size=3, m=0.0)
+    ensembler.add(np.array([[1.0], [2.0], [3.0]]))
+    assert ensembler.peek(1) == pytest.approx([2.0])
+    assert ensembler.step() == pytest.approx([1.0])
+    assert ensembler.peek(0) == pytest.approx([2.0])
+    assert ensembler.peek(2) is None

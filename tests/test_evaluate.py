@@ -1,0 +1,164 @@
+"""Evaluation: the oracle redoes demonstrations, trials are reproducible, outputs and errors are clear."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from policy_support import tiny_config
+from pydrake.systems.analysis import Simulator
+
+from biact_drake import cli
+from biact_drake import evaluate as ev
+from biact_drake.config import CameraConfig, ExecutionConfig, StationConfig
+from biact_drake.policy.inference import ActPolicy
+from biact_drake.policy.train import train
+from biact_drake.station import MakeAutonomousStation
+from biact_drake.tasks import get_task
+
+pytestmark = pytest.mark.usefixtures("torch_single_thread")
+
+
+@pytest.fixture(scope="module")
+def checkpoint(pick_place_collection, tmp_path_factory):
+    """A tiny policy trained for a few steps on the two recorded pick-and-place episodes."""
+    directory, _, _ = pick_place_collection
+    config = tiny_config(image_height=96, image_width=128, steps=20, val_every=20, chunk_size=20)
+    out = tmp_path_factory.mktemp("policy")
+    return train(directory, config, out, progress=False, log=lambda _: None, loader_workers=0).last
+
+
+def test_the_oracle_redoes_every_demonstration(pick_place_collection, tmp_path):
+    directory, jobs, summaries = pick_place_collection
+    setup = ev.EvalSetup(policy=f"replay:{directory}", task="pick_place")
+    results = list(ev.evaluate(setup, ev.plan_replay(directory, "pick_place")))
+    demonstrated = {s.index: s.stages for s in summaries}
+    assert len(results) == 2
+    for result in results:
+        assert result.stages == demonstrated[result.index] == {"pick": True, "move": True, "place": True}
+        assert result.held_steps == 0 and result.renders == 0
+        # The follower redoes the demonstration's motion within a few milliradians.
+        assert max(result.tracking_rms_rad) < 0.02
+        assert result.max_current_ratio < 1.0
+
+
+def test_a_trained_policy_drives_the_station_and_foreign_cameras_are_refused(checkpoint):
+    policy = ActPolicy.load(checkpoint)
+    assert policy.training_data["task"] == "pick_place"
+    assert policy.training_data["image_size"]["gripper"] == [96, 128]
+    cameras = ev.check_cameras(policy, None)
+    assert (cameras.height, cameras.width) == (96, 128)
+    task = get_task("pick_place")
+    station = MakeAutonomousStation(
+        StationConfig(),
+        policy=policy,
+        execution=ExecutionConfig(mode="ensemble"),
+        scene=task.make_scene("canele", task.object_pose("canele", ev.EVAL_SEED_BASE, StationConfig().initial_positions)),
+        cameras=cameras,
+    )
+    simulator = Simulator(station)
+    simulator.AdvanceTo(1.0)
+    counts = station.GetSubsystemByName("policy").counts(simulator.get_context())
+    assert counts["queries"] == counts["renders"] == 100
+    with pytest.raises(ev.EvaluationError, match=r"height 48 vs trained 96"):
+        ev.check_cameras(policy, CameraConfig(height=48, width=64))
+    moved = CameraConfig(height=96, width=128, overhead_position=[0.6, -0.4, 0.5])
+    with pytest.raises(ev.EvaluationError, match="overhead_position"):
+        ev.check_cameras(policy, moved)
+
+
+def _eval(*args: str) -> int:
+    return cli.main(["eval", *args])
+
+
+def test_eval_writes_every_output_and_the_same_seed_gives_the_same_result(checkpoint, tmp_path, capsys):
+    common = ["--policy", str(checkpoint), "--task", "pick_place", "--objects", "canele", "--trials", "2"]
+    common += ["--time-cap", "1.0", "--json"]
+    assert _eval(*common, "--out", str(tmp_path / "a"), "--record") == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["trials"] == 2 and set(summary["success"]) == {"pick", "move", "place", "total"}
+    assert set(summary["success_by_object"]) == {"canele"}
+    assert {"held_steps", "max_current_ratio", "min_joint_margin_rad"} <= summary.keys()
+    for name in ("results.json", "results.md", "results.csv", "results.png"):
+        assert (tmp_path / "a" / name).stat().st_size > 0, name
+    trials = sorted((tmp_path / "a" / "trials").glob("*.hdf5"))
+    assert len(trials) == 2
+    from biact_drake.episodes import read_episode
+
+    episode = read_episode(trials[0])
+    assert episode.attrs["station_mode"] == "autonomous" and episode.attrs["object"] == "canele"
+    assert len(episode) == 101 and episode.images["overhead"].shape[1:] == (96, 128, 3)  # t = 0 … 1 s
+    assert episode.plant_positions is not None
+
+    assert _eval(*common, "--out", str(tmp_path / "b")) == 0
+    capsys.readouterr()
+    a, b = (json.loads((tmp_path / d / "results.json").read_text())["trials"] for d in ("a", "b"))
+    assert [t["seed"] for t in a] == [t["seed"] for t in b] == [ev.EVAL_SEED_BASE, ev.EVAL_SEED_BASE + 1]
+    for ta, tb in zip(a, b, strict=True):
+        assert ta["stages"] == tb["stages"] and ta["held_steps"] == tb["held_steps"]
+        assert ta["max_current_ratio"] == tb["max_current_ratio"]  # bit for bit
+    assert _eval("--compare", str(tmp_path / "a"), str(tmp_path / "b")) == 0
+    table = capsys.readouterr().out
+    assert "| canele |" in table and " / " in table
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--objects", "teapot"], "unknown objects ['teapot']"),
+        (["--trials", "0"], "--trials must be >= 1"),
+        (["--task", "drawer"], "trained on the task 'pick_place', not 'drawer'"),
+    ],
+)
+def test_eval_errors_are_one_line(checkpoint, tmp_path, capsys, args, message):
+    base = {"--policy": str(checkpoint), "--task": "pick_place", "--out": str(tmp_path)}
+    for flag, value in zip(args[::2], args[1::2], strict=True):
+        base[flag] = value
+    assert _eval(*[item for pair in base.items() for item in pair]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_eval_refuses_missing_foreign_and_empty_inputs(tmp_path, capsys):
+    foreign = tmp_path / "foreign.pt"
+    foreign.write_bytes(b"not a checkpoint")
+    (tmp_path / "empty").mkdir()
+    cases = [
+        (["--policy", str(tmp_path / "missing.pt")], "no checkpoint at"),
+        (["--policy", str(foreign)], "not a readable policy checkpoint"),
+        (["--policy", f"replay:{tmp_path / 'empty'}"], "no episode files"),
+    ]
+    for args, message in cases:
+        assert _eval(*args, "--task", "pick_place", "--out", str(tmp_path / "out")) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_trial_seeds_are_disjoint_from_collection_seeds():
+    jobs = ev.plan_trials("pick_place", ["softball", "canele"], 3, seed=2)
+    assert [j.seed for j in jobs] == [ev.EVAL_SEED_BASE + 200000 + j for j in (0, 1, 2)] * 2
+    assert all(j.seed >= ev.EVAL_SEED_BASE > 100000 * 9999 + 99999 for j in jobs)
+    with pytest.raises(ev.EvaluationError, match="training seeds"):
+        ev.plan_trials("pick_place", ["softball"], 2, training_seeds=[ev.EVAL_SEED_BASE + 1])
+
+
+def test_run_shows_one_trial_and_saves_a_replay_page(checkpoint, tmp_path):
+    html = tmp_path / "run.html"
+    result = subprocess.run(
+        [sys.executable, "-m", "biact_drake.cli", "run", "--policy", str(checkpoint), "--object", "canele"]
+        + ["--time-cap", "2", "--html", str(html), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert set(summary["stages"]) == {"pick", "move", "place"} and summary["object"] == "canele"
+    assert html.read_text().startswith("<!DOCTYPE html>")
+    assert np.isfinite(summary["max_current_ratio"])

@@ -16,11 +16,11 @@ the law; :class:`BilateralController` compiles it (it is linear) into one matrix
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, Multiplexer, Saturation
 
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, ControllerConfig, NominalModelConfig
-from biact_drake.observers import linear_map, sample_and_hold, update_count
+from biact_drake.observers import linear_map
 
 # One arm's row of ArmObserver's ``estimates``: [θ, ω̂, τ̂_res, τ̂_dis].
 ESTIMATE_SIZE = ARM_STATE_SIZE + NUM_JOINTS
@@ -52,10 +52,11 @@ class BilateralController(Diagram):
     state [θ, ω, τ] it must be coupled to (the policy's prediction); only the follower is driven.
 
     Inside: ``law`` (the law above, compiled into a matrix, divided by K_tn) → ``current_limit``
-    (clip at the controller's ±I_max) → ``latch``, a discrete system that samples the command
-    once per period, holds it until the next (the 1 ms command delay of a real loop) and counts
-    its updates. ``current`` is the latched I_ref (A) for the driven arms in the order of their
-    rows ([leader, follower] in teleop).
+    (clip at the controller's ±I_max). It holds no state: its inputs are the observer's held
+    estimates (and the held leader command), so the current it outputs changes once per control
+    period, and the motors apply it over the next plant step (the 1 ms command delay of a real
+    loop, see :class:`biact_drake.observers.ArmObserver`). ``current`` is I_ref (A) for the driven
+    arms in the order of their rows ([leader, follower] in teleop).
 
     .. pydrake_system::
 
@@ -67,15 +68,7 @@ class BilateralController(Diagram):
         - current
     """
 
-    def __init__(
-        self,
-        gains: ControllerConfig,
-        nominal: NominalModelConfig,
-        *,
-        period: float,
-        autonomous: bool = False,
-        initial_torque_reference: np.ndarray | None = None,
-    ):
+    def __init__(self, gains: ControllerConfig, nominal: NominalModelConfig, *, autonomous: bool = False):
         super().__init__()
         gains.validate()
         nominal.validate()
@@ -92,15 +85,11 @@ class BilateralController(Diagram):
 
         input_size = ESTIMATE_SIZE + ARM_STATE_SIZE if autonomous else 2 * ESTIMATE_SIZE
         limit = nominal.current_limit * np.ones(n)
-        torque0 = np.zeros(n) if initial_torque_reference is None else np.asarray(initial_torque_reference, float)
-        current0 = np.clip(torque0 / nominal.torque_constant, -limit, limit)
 
         builder = DiagramBuilder()
         law_gain = builder.AddNamedSystem("law", MatrixGain(linear_map(law, input_size) / nominal.torque_constant))
         saturation = builder.AddNamedSystem("current_limit", Saturation(-limit, limit))
-        latch = builder.AddNamedSystem("latch", sample_and_hold(n, period, current0, counted=True))
         builder.Connect(law_gain.get_output_port(), saturation.get_input_port())
-        builder.Connect(saturation.get_output_port(), latch.get_input_port())
         if autonomous:
             inputs = builder.AddNamedSystem("inputs", Multiplexer([ESTIMATE_SIZE, ARM_STATE_SIZE]))
             builder.Connect(inputs.get_output_port(), law_gain.get_input_port())
@@ -108,12 +97,8 @@ class BilateralController(Diagram):
             builder.ExportInput(inputs.get_input_port(1), "leader_command")
         else:
             builder.ExportInput(law_gain.get_input_port(), "estimates")
-        builder.ExportOutput(latch.get_output_port(), "current")
+        builder.ExportOutput(saturation.get_output_port(), "current")
         builder.BuildInto(self)
         self.estimates_input = self.GetInputPort("estimates")
         self.leader_command_input = self.GetInputPort("leader_command") if autonomous else None
         self.current_output = self.GetOutputPort("current")
-        self._latch = latch
-
-    def update_count(self, root_context: Context) -> int:
-        return update_count(self._latch, root_context)

@@ -3,7 +3,9 @@
 Episode ``i`` of a collection uses object ``objects[i % len(objects)]`` and seed
 ``seed · 100000 + i``, and is written to ``episode_{i:03d}_{object}.hdf5`` (atomically). A file
 that is already complete is kept and skipped, so an interrupted collection resumes where it
-stopped; an incomplete one (``*.partial``, or a truncated file) is redone.
+stopped; an incomplete one (``*.partial``, or a truncated file) is redone. A complete file made by
+another collection (another task, seed, image size, station or camera config) is an error, so
+two collections never mix in one folder.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
 
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import EpisodeFormatError, open_episode, write_episode
+from biact_drake.errors import UserError
 from biact_drake.tasks import get_task
 from biact_drake.tasks.drawer import STAGES as DRAWER_STAGES
 from biact_drake.tasks.objects import check_objects
@@ -56,19 +60,64 @@ def plan_collection(task: str, objects: Sequence[str], episodes: int, out: Path,
     return jobs
 
 
-def existing_summary(job: EpisodeJob) -> EpisodeSummary | None:
-    """The summary of a complete episode already at ``job.path``, or None if it must be (re)done."""
+class CollectionMismatchError(UserError, ValueError):
+    """A complete episode at a planned path belongs to another collection (task, seed, cameras, ...)."""
+
+
+def job_attributes(job: EpisodeJob, config: StationConfig, cameras: CameraConfig, recorder: RecorderConfig) -> dict:
+    """The attributes an episode recorded for ``job`` carries: what a kept file must match."""
+    return {
+        "task": job.task,
+        "object": job.object_name,
+        "seed": job.seed,
+        "record_rate_hz": recorder.record_rate_hz,
+        "force_filter_cutoff_hz": recorder.force_filter_cutoff_hz,
+        "station_config": yaml_dump_typed(config),
+        "camera_config": yaml_dump_typed(cameras),
+    }
+
+
+def existing_summary(job: EpisodeJob, expected: dict | None = None) -> EpisodeSummary | None:
+    """The summary of a complete episode already at ``job.path``, or None if it must be (re)done.
+
+    A complete file whose attributes differ from ``expected`` (:func:`job_attributes`) was made
+    by another collection (another task, seed, image size, station or camera config): that is a
+    :class:`CollectionMismatchError` naming the file and the difference, never a silent reuse.
+    """
     if not job.path.exists():
         return None
     try:
         with open_episode(job.path) as f:
-            attrs = dict(f.attrs)
+            attrs = {key: _plain(value) for key, value in f.attrs.items()}
             steps = int(f["action"].shape[0])
     except (EpisodeFormatError, OSError, KeyError):
         return None
+    for key, value in (expected or {}).items():
+        found = attrs.get(key)
+        if found != value:
+            differ = _first_difference(found, value)
+            raise CollectionMismatchError(
+                f"{job.path} belongs to another collection: its {key} is {differ[0]!r}, this job's {differ[1]!r}; "
+                "collect into a new --out directory (or delete the file to record it again)"
+            )
     stages = {key.removeprefix("success_"): bool(value) for key, value in attrs.items() if key.startswith("success_")}
     duration = float(attrs.get("duration_s", steps / float(attrs["record_rate_hz"])))
     return EpisodeSummary(job.index, job.object_name, steps, duration, stages, 0.0, new=False)
+
+
+def _plain(value):
+    if isinstance(value, bytes):
+        return value.decode()
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _first_difference(found, expected) -> tuple:
+    """The two values, or for two YAML texts the first line where they differ."""
+    if isinstance(found, str) and isinstance(expected, str) and "\n" in found + expected:
+        for a, b in zip(found.splitlines() + [""], expected.splitlines() + [""], strict=False):
+            if a != b:
+                return a.strip(), b.strip()
+    return found, expected
 
 
 def _record(args: tuple[EpisodeJob, StationConfig, CameraConfig, RecorderConfig]) -> EpisodeSummary:
@@ -97,7 +146,7 @@ def collect(
     recorder = recorder or RecorderConfig()
     todo = []
     for job in jobs:
-        found = existing_summary(job)
+        found = existing_summary(job, job_attributes(job, config, cameras, recorder))
         if found is not None:
             yield found
         else:

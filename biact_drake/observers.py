@@ -173,16 +173,29 @@ class ArmObserver(Diagram):
         plant_state → encoder_counts ─┬→ encoder_rounding ─┐
                                       └────────────────────┴→ encoder → velocity → friction_ramp ─┬→ nominal_state → nominal_gravity ─┐
                                                                                                   └──────────────────────────────────┤
-                                                                                        current ────────────────────────────────────┴→ force_inputs → force_observers → estimates
+                                                                                        current ────────────────────────────────────┴→ force_inputs → force_observers → estimates_hold → estimates
 
     ``velocity`` outputs [θ, ω̂, ω̂/ε]; ``friction_ramp`` clips the last part to clip(ω̂/ε, ±1).
     ``nominal_gravity`` is sampled and held every ``observer.gravity_update_period`` (10 ms by
     default; ``nominal_gravity_hold``) on its way into ``force_inputs``.
 
     ``velocity`` and ``force_observers`` are discrete AffineSystems (the pseudo-derivative; DOB
-    and RFOB together) compiled from the step functions above; each also counts its updates.
-    The DOB and RFOB pair each angle sample with the torque that produced it: K_tn times the
-    current command that was latched one period earlier.
+    and RFOB together) compiled from the step functions above; ``estimates_hold`` holds their
+    result as state. Each counts its updates.
+
+    Timing. With Drake's default sampled output ports, a discrete MultibodyPlant's state output
+    already shows the state after the current step while the other systems' updates at that
+    time are computed; the observers therefore see the angle the step is producing, and pair it
+    with the torque that produces it: K_tn times the ``current`` input at the same update (the
+    controller's command computed from the estimates held since the previous update, which the
+    motors apply in that step). ``velocity`` and ``force_observers`` pass their new values
+    straight through to the next block within an update; anything that read them between
+    updates (a logger, the recorder, the policy) would recompute them from their already
+    updated states and get a step applied twice (the velocity 1/(1 + g_v h) ≈ 17 % low at
+    g_v = 200 rad/s, the reaction torque off by J_n g_r g_v h ω̂ in motion). So the estimates
+    are exported through ``estimates_hold``: every reader, the controller included, sees the
+    values of the last update. The loop's delay is one control period from the angle sample to
+    the torque it causes, as on the real 1 kHz hardware loop.
 
     .. pydrake_system::
 
@@ -247,9 +260,11 @@ class ArmObserver(Diagram):
             return np.concatenate([theta_omega, theta_omega[n:] / nominal.friction_velocity_scale])
 
         def force_terms(x, u):
-            y_dis, y_res, torque = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
+            y_dis, y_res = x[:n], x[n : 2 * n]
             theta, omega, ramp = u[:n], u[n : 2 * n], u[2 * n : 3 * n]
             gravity_generalized, current = u[3 * n : 3 * n + nominal_nv], u[3 * n + nominal_nv :]
+            # The torque of the plant step that produced this angle sample (see the class docstring).
+            torque = nominal.torque_constant * current
             y_dis, disturbance = observer_step(y_dis, torque, omega, inertia, observer.dob_cutoff, h)
             if not observer.disturbance_observer:
                 disturbance = np.zeros(n)
@@ -260,7 +275,7 @@ class ArmObserver(Diagram):
                 load = load + coulomb * ramp + viscous * omega  # the motor model's friction law, nominal values
             y_res, reaction = observer_step(y_res, torque - load, omega, inertia, observer.rfob_cutoff, h)
             estimates = _stack(theta, omega, reaction, disturbance)
-            return estimates, np.concatenate([y_dis, y_res, nominal.torque_constant * current, [x[3 * n] + 1.0]])
+            return estimates, np.concatenate([y_dis, y_res, [x[2 * n] + 1.0]])
 
         theta0 = quantize(np.asarray(initial_positions, dtype=float).reshape(n), counts_per_rev)
         gravity0 = self.nominal_model.gravity_torque(theta0)
@@ -295,18 +310,24 @@ class ArmObserver(Diagram):
             Saturation(np.concatenate([-unbounded, -np.ones(n)]), np.concatenate([unbounded, np.ones(n)])),
         )
         force_inputs = builder.AddNamedSystem("force_inputs", Multiplexer([3 * n, nominal_nv, n]))
-        # The DOB's filter and τ_ref start at the gravity load, so that the arms start held.
+        # The DOB's filter starts at the gravity load, so that the arms start held.
+        dob0 = gravity0 if observer.disturbance_observer else zeros
         force = builder.AddNamedSystem(
             "force_observers",
             discrete_affine_system(
                 lambda x, u: force_terms(x, u)[1],
                 lambda x, u: force_terms(x, u)[0],
-                3 * n + 1,
+                2 * n + 1,
                 4 * n + nominal_nv,
                 h,
-                np.concatenate([gravity0 if observer.disturbance_observer else zeros, zeros, gravity0, [0.0]]),
+                np.concatenate([dob0, zeros, [0.0]]),
             ),
         )
+        # What every reader sees: the estimates of the last update, held as state (see the docstring).
+        hold = builder.AddNamedSystem(
+            "estimates_hold", sample_and_hold(4 * n, h, _stack(theta0, zeros, zeros, dob0), counted=True)
+        )
+        builder.Connect(force.get_output_port(), hold.get_input_port())
         builder.Connect(encoder_counts.get_output_port(), rounding.get_input_port())
         builder.Connect(encoder_counts.get_output_port(), encoder.get_input_port(0))
         builder.Connect(rounding.get_output_port(), encoder.get_input_port(1))
@@ -331,7 +352,7 @@ class ArmObserver(Diagram):
         builder.Connect(force_inputs.get_output_port(), force.get_input_port())
         builder.ExportInput(encoder_counts.get_input_port(), "plant_state")
         builder.ExportInput(force_inputs.get_input_port(2), "current")
-        builder.ExportOutput(force.get_output_port(), "estimates")
+        builder.ExportOutput(hold.get_output_port(), "estimates")
         # Per-arm views of the estimates, for logging and recording (evaluated only when read).
         for k, name in enumerate(self.arm_names):
             base = 4 * NUM_JOINTS * k
@@ -342,7 +363,7 @@ class ArmObserver(Diagram):
                 select = np.zeros((size, 4 * n))
                 select[np.arange(size), start + np.arange(size)] = 1.0
                 view = builder.AddNamedSystem(f"{name}_{suffix}", MatrixGain(select))
-                builder.Connect(force.get_output_port(), view.get_input_port())
+                builder.Connect(hold.get_output_port(), view.get_input_port())
                 builder.ExportOutput(view.get_output_port(), f"{name}_{suffix}")
         builder.BuildInto(self)
 
@@ -351,7 +372,7 @@ class ArmObserver(Diagram):
         self.estimates_output = self.GetOutputPort("estimates")
         self.state_outputs = {name: self.GetOutputPort(f"{name}_state") for name in self.arm_names}
         self.disturbance_outputs = {name: self.GetOutputPort(f"{name}_disturbance") for name in self.arm_names}
-        self._counted = [velocity, force]
+        self._counted = [velocity, force, hold]
 
     def update_counts(self, root_context: Context) -> dict[str, int]:
         """Updates made so far by each of the observer's 1 kHz blocks."""

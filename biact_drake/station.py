@@ -338,13 +338,7 @@ def _AddControlLoop(
     )
     controller = builder.AddNamedSystem(
         "controller",
-        BilateralController(
-            gains,
-            config.nominal,
-            period=period,
-            autonomous=autonomous,
-            initial_torque_reference=observer.nominal_model.gravity_torque(initial),
-        ),
+        BilateralController(gains, config.nominal, autonomous=autonomous),
     )
     builder.Connect(plant.get_state_output_port(), observer.plant_state_input)
     builder.Connect(controller.current_output, observer.current_input)

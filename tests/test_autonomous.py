@@ -71,7 +71,8 @@ def test_rates_queries_and_renders_are_counted(mode):
     station = _station(policy, ExecutionConfig(mode=mode))
     context, _ = _run(station, 1.0)  # one simulated second: updates at t = 0, …, 0.999 and 0, …, 0.99
     counts = station.GetSubsystemByName("policy").counts(context)
-    assert station.GetSubsystemByName("controller").update_count(context) == 1000
+    # The controller computes from the observer's held estimates, updated 1000 times.
+    assert station.GetSubsystemByName("observer").update_counts(context)["estimates_hold"] == 1000
     assert counts["steps"] == 100
     assert counts["queries"] == (10 if mode == "chunk" else 100) == policy.calls
     assert counts["renders"] == counts["queries"]

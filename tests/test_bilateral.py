@@ -3,28 +3,25 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 
 from biact_drake.bilateral import ESTIMATE_SIZE, BilateralController, four_channel_torque_reference
 from biact_drake.config import ARM_STATE_SIZE, ControllerConfig, NominalModelConfig
 
 
-def _latched_current(controller, inputs: dict[str, np.ndarray]) -> np.ndarray:
+def _current(controller, inputs: dict[str, np.ndarray]) -> np.ndarray:
     context = controller.CreateDefaultContext()
     for name, value in inputs.items():
         controller.GetInputPort(name).FixValue(context, value)
-    simulator = Simulator(controller, context)
-    simulator.AdvanceTo(0.0015)  # one update at t = 0 (and one at 0.001)
     return controller.current_output.Eval(context)
 
 
 def test_autonomous_mode_couples_the_follower_to_the_leader_command():
     gains, nominal = ControllerConfig(), NominalModelConfig()
-    controller = BilateralController(gains, nominal, period=0.001, autonomous=True)
+    controller = BilateralController(gains, nominal, autonomous=True)
     rng = np.random.default_rng(3)
     follower = rng.normal(scale=0.1, size=ESTIMATE_SIZE)  # [θ, ω̂, τ̂_res, τ̂_dis]
     command = rng.normal(scale=0.1, size=ARM_STATE_SIZE)  # the policy's leader [θ, ω, τ]
-    current = _latched_current(controller, {"estimates": follower, "leader_command": command})
+    current = _current(controller, {"estimates": follower, "leader_command": command})
     expected = four_channel_torque_reference(
         follower[:ARM_STATE_SIZE], command, follower[ARM_STATE_SIZE:], gains, np.asarray(nominal.inertia)
     )
@@ -34,10 +31,10 @@ def test_autonomous_mode_couples_the_follower_to_the_leader_command():
 
 def test_teleop_mode_drives_both_arms_against_each_other():
     gains, nominal = ControllerConfig(), NominalModelConfig()
-    controller = BilateralController(gains, nominal, period=0.001)
+    controller = BilateralController(gains, nominal)
     rng = np.random.default_rng(4)
     leader, follower = rng.normal(scale=0.1, size=(2, ESTIMATE_SIZE))
-    current = _latched_current(controller, {"estimates": np.concatenate([leader, follower])})
+    current = _current(controller, {"estimates": np.concatenate([leader, follower])})
     inertia = np.asarray(nominal.inertia)
     expected = np.concatenate(
         [

@@ -67,3 +67,51 @@ def test_cameras_see_the_scene_and_the_held_object(collection):
     before = centre[50].mean(axis=2)
     during = centre[int(5.0 * 100)].mean(axis=2)
     assert np.abs(during - before).mean() > 15
+
+
+def test_a_kept_file_must_belong_to_this_collection(collection):
+    """Resume keeps only files of the same collection: another seed, image size or task is an error."""
+    from biact_drake.collect import CollectionMismatchError, plan_collection
+
+    out, jobs, _ = collection
+    with pytest.raises(CollectionMismatchError, match=r"episode_000_softball\.hdf5.*seed is 0, this job's 700000"):
+        list(collect(plan_collection("pick_place", ["softball", "foam_ball"], 2, out, seed=7), StationConfig(), CAMERAS))
+    with pytest.raises(CollectionMismatchError, match=r"camera_config is 'height: 96', this job's 'height: 48'"):
+        list(collect(jobs, StationConfig(), CameraConfig(height=48, width=64)))
+    # The drawer's file names equal pick-and-place's: the task tells them apart.
+    drawer_jobs = plan_collection("drawer", ["softball", "foam_ball"], 2, out)
+    assert [j.path for j in drawer_jobs] == [j.path for j in jobs]
+    with pytest.raises(CollectionMismatchError, match="task is 'pick_place', this job's 'drawer'"):
+        list(collect(drawer_jobs, StationConfig(), CAMERAS))
+
+
+def test_training_refuses_a_folder_that_mixes_tasks_or_image_sizes(collection, tmp_path):
+    import shutil
+
+    import h5py
+
+    from biact_drake.episodes import write_episode
+    from biact_drake.policy.dataset import MixedEpisodesError, describe_episodes
+
+    out, jobs, _ = collection
+    described = describe_episodes([j.path for j in jobs])
+    assert described["task"] == "pick_place" and described["objects"] == ["foam_ball", "softball"]
+    assert [e["seed"] for e in described["episodes"]] == [0, 1]
+
+    mixed = tmp_path / "tasks"
+    mixed.mkdir()
+    for job in jobs:
+        shutil.copy(job.path, mixed / job.path.name)
+    with h5py.File(mixed / jobs[1].path.name, "a") as f:
+        f.attrs["task"] = "drawer"
+    with pytest.raises(MixedEpisodesError, match="mix task"):
+        describe_episodes(sorted(mixed.glob("*.hdf5")))
+
+    sizes = tmp_path / "sizes"
+    sizes.mkdir()
+    shutil.copy(jobs[0].path, sizes / jobs[0].path.name)
+    small = read_episode(jobs[1].path)
+    small.images = {name: frames[:, ::2, ::2].copy() for name, frames in small.images.items()}
+    write_episode(sizes / jobs[1].path.name, small)
+    with pytest.raises(MixedEpisodesError, match="mix image_size"):
+        describe_episodes(sorted(sizes.glob("*.hdf5")))

@@ -170,3 +170,15 @@ def test_augmentation_is_seeded_and_keeps_range(episodes):
 def test_synthetic_images_have_the_asked_size():
     episode = synthetic_episode(seed=0, length=5, image_size=IMAGE_SIZE)
     assert episode.images["overhead"].shape == (5, *IMAGE_SIZE, 3)
+
+
+def test_the_split_is_a_seeded_shuffle_that_mixes_objects():
+    paths = [Path(f"episode_{i:03d}_{('softball', 'foam_ball')[i % 2]}.hdf5") for i in range(50)]
+    splits = {seed: split_episodes(paths, 0.1, seed) for seed in range(6)}
+    for train_paths, val_paths in splits.values():
+        assert len(val_paths) == 5 and sorted(train_paths + val_paths) == sorted(paths)
+    assert len({tuple(val) for _, val in splits.values()}) == 6, "each seed its own validation set"
+    assert split_episodes(paths, 0.1, 3) == splits[3], "the same seed, the same split"
+    # Not a block of neighbouring names (the order a collection writes), and both objects validate.
+    assert all(val != sorted(paths)[: len(val)] and val != sorted(paths)[-len(val) :] for _, val in splits.values())
+    assert any({"softball", "foam_ball"} <= {p.stem.split("_", 2)[2] for p in val} for _, val in splits.values())

@@ -193,3 +193,54 @@ def test_cli_bench_policy_json(tmp_path, capsys):
     args.func(args)
     out = capsys.readouterr().out
     assert "query_ms" in out and "train_step_ms" in out
+
+
+def test_resume_takes_the_checkpoints_config_and_loads_its_training_state_on_the_cpu(episodes, tmp_path, monkeypatch):
+    """On a GPU, a checkpoint loaded onto the training device brings its RNG states as CUDA tensors,
+    which torch.set_rng_state rejects. The training device is the CPU here, so a load onto it
+    (``map_location=device``) is told apart from the explicit ``map_location="cpu"`` resume needs:
+    anything else lands on the meta device (no data, like another device's tensors)."""
+    config = tiny_config(steps=6, val_every=3, val_fraction=0.34, dropout=0.1, augment_shift=0.1)
+    quiet = dict(progress=False, log=lambda _: None)
+    whole = train(episodes, config, tmp_path / "whole", **quiet)
+    train(episodes, config, tmp_path / "cut", steps=3, **quiet)
+
+    real_load = torch.load
+
+    def load_elsewhere(*args, map_location=None, **kwargs):
+        if not (isinstance(map_location, str) and map_location == "cpu"):
+            map_location = "meta"
+        return real_load(*args, map_location=map_location, **kwargs)
+
+    monkeypatch.setattr(torch, "load", load_elsewhere)
+    resumed = train(episodes, None, tmp_path / "cut", resume=True, steps=6, **quiet)  # no config needed
+    monkeypatch.undo()
+    assert resumed.step == 6 and resumed.train_loss == whole.train_loss
+    _assert_same_weights(whole.last, resumed.last)
+
+
+def test_an_interrupted_run_saves_at_the_step_boundary_and_resumes_exactly(episodes, tmp_path, monkeypatch):
+    import os
+    import signal
+
+    from biact_drake.policy import train as training
+
+    config = tiny_config(steps=6, val_every=100, val_fraction=0.34, dropout=0.1)
+    quiet = dict(progress=False, log=lambda _: None)
+    whole = train(episodes, config, tmp_path / "whole", **quiet)
+    real_step, calls = training.train_step, []
+
+    def step_then_ctrl_c(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 4:  # Ctrl-C in the middle of the fourth step
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_step(*args, **kwargs)
+
+    monkeypatch.setattr(training, "train_step", step_then_ctrl_c)
+    with pytest.raises(training.TrainingInterrupted, match="interrupted at step 4"):
+        train(episodes, config, tmp_path / "cut", **quiet)
+    monkeypatch.undo()
+    assert load_checkpoint(tmp_path / "cut" / "last.pt").step == 4  # the fourth step was finished
+    resumed = train(episodes, None, tmp_path / "cut", resume=True, **quiet)
+    assert resumed.train_loss == whole.train_loss
+    _assert_same_weights(whole.last, resumed.last)

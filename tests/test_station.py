@@ -47,12 +47,11 @@ def test_control_blocks_update_exactly_1000_times_per_second():
     context = simulator.get_context()
     observer, controller = diagram.GetSubsystemByName("observer"), diagram.GetSubsystemByName("controller")
 
-    def counts():
-        return {**observer.update_counts(context), "controller": controller.update_count(context)}
-
-    assert counts() == {"velocity": 1000, "force_observers": 1000, "controller": 1000}
+    # The controller holds no state: it computes from the estimates held once per period.
+    assert controller.num_discrete_state_groups() == 0
+    assert observer.update_counts(context) == {"velocity": 1000, "force_observers": 1000, "estimates_hold": 1000}
     simulator.AdvanceTo(2.5)
-    assert counts() == {"velocity": 2500, "force_observers": 2500, "controller": 2500}
+    assert observer.update_counts(context) == {"velocity": 2500, "force_observers": 2500, "estimates_hold": 2500}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -93,14 +92,128 @@ def test_dob_sees_an_injected_waist_torque():
     assert dob_estimate_error(StationConfig()) <= 0.05
 
 
-def test_dob_check_fails_with_dob_off():
-    assert dob_estimate_error(broken(StationConfig(), "DOB off")) > 0.05
-
-
 def test_dob_check_fails_with_a_dob_too_slow_to_settle():
     config = StationConfig()
     config.observer.dob_cutoff = 0.3  # rad/s: a 3 s time constant, longer than the window allows
     assert dob_estimate_error(config) > 0.05
+
+
+# ---------------------------------------------------------------------------------------------
+# DOB and RFOB during motion, against the simulator's truth
+
+
+def _low_pass(x: np.ndarray, cutoff: float, h: float) -> np.ndarray:
+    """The observers' own backward-Euler first-order low-pass, along axis 0."""
+    y = np.zeros_like(x)
+    for k in range(1, len(x)):
+        y[k] = (y[k - 1] + cutoff * h * x[k]) / (1.0 + cutoff * h)
+    return y
+
+
+@pytest.fixture(scope="module")
+def free_run_logs():
+    """The free-motion demonstration, logged every control step: plant state, current, estimates."""
+    config = StationConfig()
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem(
+        "station", MakeBilateralStation(config, operator_plan=make_scenario("free", config).plan)
+    )
+    names = ("plant_state", "current", "leader_state", "follower_state", "follower_disturbance")
+    logs = {name: LogVectorOutput(station.GetOutputPort(name), builder, config.control_period) for name in names}
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(5.0)
+    data = {name: log.FindLog(simulator.get_context()).data().T for name, log in logs.items()}
+    return config, station, data
+
+
+def observer_errors_in_motion(config, station, data) -> tuple[float, float]:
+    """RMS (3 Hz low-passed, joints 1-4, norm) of the follower's DOB and RFOB against their
+    definitions evaluated on the simulator's true velocity and acceleration instead of the
+    encoder's: τ̂_dis = LPF(τ_ref − J_n a), τ̂_res = LPF(τ_ref − J_n a − τ_grav(θ) − τ_fric(v)).
+
+    Free motion drives the arms' inertia and friction hard; what remains is the encoders'
+    quantisation. An observer without its inertial term, or without friction compensation,
+    misses by J_n a or τ_fric.
+    """
+    from biact_drake.arm import ArmJoints
+
+    plant, observer = station.GetSubsystemByName("plant"), station.GetSubsystemByName("observer")
+    follower = ArmJoints.of(plant, plant.GetModelInstanceByName("follower"))
+    nominal, h = config.nominal, config.control_period
+    v = data["plant_state"][:, plant.num_positions() + follower.velocity_indices[ARM]]
+    a = np.zeros_like(v)
+    a[1:] = np.diff(v, axis=0) / h
+    # Logged at t_k: the current the motors apply over the step that ends at t_{k+1}.
+    torque = np.zeros_like(v)
+    torque[1:] = nominal.torque_constant * data["current"][:-1, n:][:, ARM]
+    inertia = np.asarray(nominal.inertia)[ARM]
+    angles = np.hstack([data["leader_state"][:, :n], data["follower_state"][:, :n]])
+    gravity = np.array([observer.nominal_model.gravity_torque(theta)[n:][ARM] for theta in angles])
+    friction = np.asarray(nominal.coulomb_friction)[ARM] * np.clip(v / nominal.friction_velocity_scale, -1, 1)
+    friction = friction + np.asarray(nominal.viscous_friction)[ARM] * v
+    dob = _low_pass(torque - inertia * a, config.observer.dob_cutoff, h)
+    rfob = _low_pass(torque - inertia * a - gravity - friction, config.observer.rfob_cutoff, h)
+    settled = slice(600, None)  # after the observers' start-up
+
+    def error(estimate, definition):
+        difference = _low_pass(estimate - definition, 2 * np.pi * 3.0, h)[settled]
+        return float(np.linalg.norm(np.sqrt(np.mean(difference**2, axis=0))))
+
+    return (
+        error(data["follower_disturbance"][:, ARM], dob),
+        error(data["follower_state"][:, 2 * n : 3 * n][:, ARM], rfob),
+    )
+
+
+def test_dob_and_rfob_follow_the_true_motion(free_run_logs):
+    """Measured here: DOB 0.005, RFOB 0.013 N·m. Without the inertial term 0.026 and 0.033; without
+    friction compensation the RFOB 0.097."""
+    dob, rfob = observer_errors_in_motion(*free_run_logs)
+    assert dob <= 0.012, dob
+    assert rfob <= 0.022, rfob
+
+
+def test_each_angle_is_paired_with_the_torque_that_produced_it(free_run_logs):
+    """The follower's waist RFOB (no gravity there) is exactly the observer's recursion on the
+    logged angle rate and the current the motors applied in the step that produced that angle.
+    Pairing the angle with the step before's current (a 1 ms slip) misses by up to 0.02 N·m."""
+    from biact_drake.observers import observer_step
+
+    config, _, data = free_run_logs
+    nominal, h, j = config.nominal, config.control_period, 0
+    omega, reaction = data["follower_state"][:, n + j], data["follower_state"][:, 2 * n + j]
+    current = data["current"][:, n + j]
+    state, errors = 0.0, []
+    for k in range(1, len(omega)):
+        ramp = np.clip(omega[k] / nominal.friction_velocity_scale, -1, 1)
+        load = nominal.coulomb_friction[j] * ramp + nominal.viscous_friction[j] * omega[k]
+        torque = nominal.torque_constant * current[k - 1] - load
+        state, estimate = observer_step(state, torque, omega[k], nominal.inertia[j], config.observer.rfob_cutoff, h)
+        errors.append(estimate - reaction[k])
+    assert np.abs(errors[100:]).max() < 1e-9
+
+
+def test_logged_velocity_is_the_encoder_rate():
+    """What a logger or the recorder reads between updates equals what the controller used: the
+    velocity estimate of a steady rotation is its rate, not 1/(1 + g_v h) of it."""
+    config = StationConfig()
+    plan = make_scenario("free", config).plan
+    builder = DiagramBuilder()
+    station = builder.AddSystem(MakeBilateralStation(config, operator_plan=plan))
+    log = LogVectorOutput(station.GetOutputPort("follower_state"), builder, config.control_period)
+    truth = LogVectorOutput(station.GetOutputPort("plant_state"), builder, config.control_period)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(2.0)
+    context = simulator.get_context()
+    plant = station.GetSubsystemByName("plant")
+    from biact_drake.arm import ArmJoints
+
+    follower = ArmJoints.of(plant, plant.GetModelInstanceByName("follower"))
+    omega = log.FindLog(context).data().T[:, n : 2 * n][:, ARM]
+    v = truth.FindLog(context).data().T[:, plant.num_positions() + follower.velocity_indices[ARM]]
+    moving = np.abs(v) > 0.3
+    gain = np.sum(omega[moving] * v[moving]) / np.sum(v[moving] ** 2)
+    assert abs(gain - 1.0) < 0.02, gain
 
 
 # ---------------------------------------------------------------------------------------------

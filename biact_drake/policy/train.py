@@ -23,8 +23,8 @@ from tqdm import tqdm
 
 from biact_drake.episodes import list_episodes
 from biact_drake.policy.act import ACT, chunk_loss
-from biact_drake.policy.checkpoint import Checkpoint, git_revision, load_checkpoint, save_checkpoint
-from biact_drake.policy.config import PolicyConfig
+from biact_drake.policy.checkpoint import Checkpoint, CheckpointError, git_revision, load_checkpoint, save_checkpoint
+from biact_drake.policy.config import PolicyConfig, PolicyConfigError
 from biact_drake.policy.dataset import (
     EpisodeDataset,
     augment_images,
@@ -219,14 +219,14 @@ def train(
         if config is not None:
             differ = _same_except_steps(previous.config, config)
             if differ:
-                raise ValueError(
+                raise PolicyConfigError(
                     f"cannot resume {last_path} with a different config (fields {differ}); only steps may change"
                 )
         config = dc.replace(
             previous.config, steps=steps or (config.steps if config is not None else previous.config.steps)
         )
         if previous.training is None:
-            raise ValueError(f"{last_path} carries no training state to resume from")
+            raise CheckpointError(f"{last_path} carries no training state to resume from (an exported policy?)")
         train_paths = [data_dir / n for n in previous.training["train_episodes"]]
         val_paths = [data_dir / n for n in previous.training["val_episodes"]]
         missing = [p.name for p in train_paths + val_paths if not p.is_file()]
@@ -236,7 +236,7 @@ def train(
         data = previous.data
     else:
         if config is None:
-            raise ValueError("train needs a config (only a resumed run takes its checkpoint's)")
+            raise PolicyConfigError("train needs a config (only a resumed run takes its checkpoint's)")
         if steps is not None:
             config = dc.replace(config, steps=steps)
         if last_path.exists():

@@ -274,8 +274,6 @@ def _objects(task: str, text: str | None) -> list[str]:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    import time
-
     from tqdm import tqdm
 
     from biact_drake import evaluate as ev
@@ -302,14 +300,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
         jobs = ev.plan_trials(
             args.task, _objects(args.task, args.objects), args.trials, args.seed, training_seeds=seeds
         )
-    start = time.perf_counter()
-    results = []
     with tqdm(total=len(jobs), desc=f"{args.task} trials", unit="trial", file=sys.stderr) as progress:
-        for result in ev.evaluate(setup, jobs, workers=args.workers):
-            results.append(result)
-            progress.set_postfix_str(f"{result.object_name} {'ok' if result.total else 'failed'}")
+
+        def on_result(result, new):
+            progress.set_postfix_str(
+                f"{result.object_name} {'ok' if result.total else 'failed'}{'' if new else ' kept'}"
+            )
             progress.update()
-    summary = ev.summarize_trials(results, time.perf_counter() - start)
+
+        results, wall = ev.run_evaluation(
+            setup, jobs, args.out, workers=args.workers, resume=args.resume, on_result=on_result
+        )
+    summary = ev.summarize_trials(results, wall)
     paths = ev.write_results(args.out, results, summary, ev.run_meta(setup, label=args.label, seed=args.seed))
     summary["out"] = {kind: str(path) for kind, path in paths.items()}
     if args.json:
@@ -368,6 +370,44 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.html:
             print(f"  replay saved to {args.html}")
     _wait_for_meshcat(args)
+    return 0
+
+
+def _csv(text: str) -> list[str]:
+    return [item.strip() for item in text.split(",") if item.strip()]
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from biact_drake.reproduce import STAGES, ReproducePlan, reproduce
+
+    tasks = ("pick_place", "drawer") if args.task == "all" else (args.task,)
+    try:
+        seeds = tuple(int(s) for s in _csv(args.seeds))
+    except ValueError:
+        raise UserError(f"--seeds must be comma-separated integers, got {args.seeds!r}") from None
+    trials = {"pick_place": args.trials, "drawer": args.drawer_trials}
+    objects = {"pick_place": _csv(args.objects)} if args.objects else None
+    plan = ReproducePlan(
+        out=args.out,
+        tasks=tasks,
+        variants=tuple(_csv(args.variants)),
+        seeds=seeds,
+        drawer_variants=tuple(_csv(args.drawer_variants)),
+        config=args.config,
+        episodes=args.episodes,
+        trials=trials,
+        objects=objects,
+        steps=args.steps,
+        checkpoint=args.checkpoint,
+        mode=args.mode,
+        workers=args.workers,
+        time_cap=args.time_cap,
+    )
+    stages = _csv(args.stages) if args.stages else STAGES
+    log = sys.stderr if args.json else sys.stdout
+    summary = reproduce(plan, stages=stages, progress=lambda line: print(line, file=log, flush=True))
+    if args.json:
+        _print_json(summary)
     return 0
 
 
@@ -455,6 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", type=Path, default=Path("eval_results"), help="directory for the results")
     evaluate.add_argument("--record", action="store_true", help="also write every trial as an episode file")
     evaluate.add_argument(
+        "--resume", action="store_true", help="keep the trials already in OUT/trials.jsonl, run the rest"
+    )
+    evaluate.add_argument(
         "--time-cap", type=float, default=None, help="seconds per trial (default: 1.5 × the longest demonstration)"
     )
     evaluate.add_argument("--label", default=None, help="a name for this run in tables and plots")
@@ -477,6 +520,30 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     run.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     run.set_defaults(func=cmd_run)
+
+    repro = subparsers.add_parser(
+        "reproduce", help="the paper's experiments end to end: collect, train, evaluate, report (resumable)"
+    )
+    repro.add_argument(
+        "--out", type=Path, required=True, help="directory for everything (keep it outside the checkout)"
+    )
+    repro.add_argument("--task", choices=("pick_place", "drawer", "all"), default="all")
+    repro.add_argument("--variants", default="bi_act,no_force", help="pick-and-place variants (default: both)")
+    repro.add_argument("--drawer-variants", default="bi_act", help="drawer variants (default: bi_act, as the paper)")
+    repro.add_argument("--seeds", default="0,1", help="training seeds per pick-and-place variant (default: 0,1)")
+    repro.add_argument("--config", default="cpu", help="policy config: cpu | paper | a YAML file (default: cpu)")
+    repro.add_argument("--episodes", type=int, default=50, help="demonstrations per task (default: 50)")
+    repro.add_argument("--trials", type=int, default=10, help="pick-and-place trials per object (default: 10)")
+    repro.add_argument("--drawer-trials", type=int, default=5, help="drawer trials (default: 5)")
+    repro.add_argument("--objects", default=None, help="pick-and-place objects evaluated (default: all nine)")
+    repro.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")
+    repro.add_argument("--checkpoint", choices=("best", "last"), default="best", help="which checkpoint to evaluate")
+    repro.add_argument("--mode", choices=("chunk", "ensemble"), default="chunk", help="execution in evaluation")
+    repro.add_argument("--workers", type=int, default=2, help="worker processes for collection and evaluation")
+    repro.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")
+    repro.add_argument("--stages", default=None, help="run only these stages (collect,train,eval,report)")
+    repro.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    repro.set_defaults(func=cmd_reproduce)
 
     bench = subparsers.add_parser("bench", help="benchmarks that print measured figures")
     bench_sub = bench.add_subparsers(dest="bench", required=True)

@@ -438,6 +438,67 @@ def evaluate(setup: EvalSetup, jobs: Sequence[TrialJob], *, workers: int = 1) ->
         yield from pool.imap_unordered(_run_job, jobs)
 
 
+TRIALS_LOG = "trials.jsonl"
+
+
+def _signature(setup: EvalSetup) -> dict:
+    """What must be the same for trials of two runs to count as one evaluation."""
+    return {
+        "policy": setup.policy,
+        "task": setup.task,
+        "station_config": yaml_dump_typed(setup.config),
+        "execution_config": yaml_dump_typed(setup.execution),
+        "cameras": None if setup.cameras is None else yaml_dump_typed(setup.cameras),
+        "time_cap": setup.time_cap,
+    }
+
+
+def run_evaluation(
+    setup: EvalSetup,
+    jobs: Sequence[TrialJob],
+    out: str | Path,
+    *,
+    workers: int = 1,
+    resume: bool = False,
+    on_result=None,
+) -> tuple[list[TrialResult], float]:
+    """Runs the jobs, appending each result to ``out/trials.jsonl`` as it finishes; returns
+    (results, wall seconds). With ``resume`` the trials already in that file (of the same policy,
+    task and configs, else an error) are kept and only the others run, so an interrupted
+    evaluation loses only the trials in progress. ``on_result(result, new)`` is called for each."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / TRIALS_LOG
+    signature = _signature(setup)
+    done: dict[int, TrialResult] = {}
+    if log.exists() and resume:
+        lines = log.read_text().splitlines()
+        if lines and json.loads(lines[0]) != {"signature": signature}:
+            raise EvaluationError(f"{log} holds trials of another evaluation (policy, task or configs differ)")
+        for line in lines[1:]:
+            try:
+                result = TrialResult(**json.loads(line))
+            except (json.JSONDecodeError, TypeError):  # a line cut off by the interruption
+                continue
+            done[result.index] = result
+    else:
+        log.write_text(json.dumps({"signature": signature}) + "\n")
+    wanted = {job.index for job in jobs}
+    results = [r for r in done.values() if r.index in wanted]
+    for result in results:
+        if on_result:
+            on_result(result, False)
+    start = time.perf_counter()
+    with log.open("a") as f:
+        for result in evaluate(setup, [job for job in jobs if job.index not in done], workers=workers):
+            f.write(json.dumps(dc.asdict(result)) + "\n")
+            f.flush()
+            results.append(result)
+            if on_result:
+                on_result(result, True)
+    return sorted(results, key=lambda r: r.index), time.perf_counter() - start
+
+
 def summarize_trials(results: Sequence[TrialResult], wall_seconds: float | None = None) -> dict:
     """The shape of ``collect``'s summary: trials, success per stage (and ``total``), per object,
     plus the safety figures (held steps, peak current ratio, smallest joint margin)."""

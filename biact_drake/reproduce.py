@@ -1,0 +1,355 @@
+"""``biact-drake reproduce``: the Bi-ACT paper's experiments as one resumable pipeline.
+
+Stages, each a ``biact-drake`` command run in its own process with its own log::
+
+    collect   demonstrations per task (pick-and-place: softball + foam ball; drawer)
+    train     every variant (Bi-ACT, w/o force) and training seed
+    eval      every trained policy: pick-and-place on all nine objects, the drawer
+    report    tables beside the paper's, plots, one summary
+
+Layout under the output directory::
+
+    data/<task>/                          episode files
+    configs/<task>_<variant>_s<seed>.yaml the policy config each run trained with
+    runs/<task>_<variant>_s<seed>/        last.pt, best.pt, loss.png
+    eval/<task>_<variant>_s<seed>/        results.json/md/csv/png, trials.jsonl
+    logs/<stage>.log                      what each stage printed
+    results.md, results_<task>.png, summary.json
+
+Every stage skips what is complete and resumes what was cut (collection keeps whole episode
+files, training continues from ``last.pt``, evaluation from ``trials.jsonl``), so killing the
+pipeline at any moment and running it again loses at most the work in progress.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from biact_drake.errors import UserError
+
+VARIANTS = {"bi_act": True, "no_force": False}  # variant -> use_force
+VARIANT_LABELS = {"bi_act": "Bi-ACT", "no_force": "w/o force"}
+STAGES = ("collect", "train", "eval", "report")
+# The Bi-ACT paper's results (success %, total over the stages), Bi-ACT / w/o force.
+PAPER_TOTAL = {
+    "softball": (100, 80),
+    "foam_ball": (100, 100),
+    "table_tennis_ball": (100, 100),
+    "eye_cream_jar": (100, 50),
+    "canele": (80, 80),
+    "soccer_ball": (90, 80),
+    "honey_bottle": (90, 90),
+    "bell_pepper": (80, 70),
+    "glue_jar": (80, 50),
+}
+PAPER_DRAWER = 100  # % at every stage, Bi-ACT, 5 trials
+
+
+class ReproduceError(UserError, RuntimeError):
+    """A stage failed; its log says why."""
+
+
+@dc.dataclass
+class ReproducePlan:
+    """What to run. Defaults: the paper's counts at the cpu policy config."""
+
+    out: Path
+    tasks: tuple[str, ...] = ("pick_place", "drawer")
+    variants: tuple[str, ...] = ("bi_act", "no_force")
+    seeds: tuple[int, ...] = (0, 1)
+    # The drawer, as in the paper: Bi-ACT only, one training seed (w/o force if listed here).
+    drawer_variants: tuple[str, ...] = ("bi_act",)
+    drawer_seeds: tuple[int, ...] = (0,)
+    config: str = "cpu"
+    episodes: int = 50
+    trials: dict[str, int] = dc.field(default_factory=lambda: {"pick_place": 10, "drawer": 5})
+    objects: dict[str, list[str]] | None = None  # task -> evaluated objects (default: nine / the drawer's)
+    steps: int | None = None  # override the config's training steps
+    checkpoint: str = "best"  # which checkpoint of a run is evaluated: best (validation loss) or last
+    mode: str = "chunk"
+    workers: int = 2
+    time_cap: float | None = None
+    eval_seed: int = 0
+
+    def __post_init__(self):
+        self.out = Path(self.out)
+        unknown = [v for v in (*self.variants, *self.drawer_variants) if v not in VARIANTS]
+        if unknown:
+            raise UserError(f"unknown variants {unknown}; the variants are {', '.join(VARIANTS)}")
+        if self.checkpoint not in ("best", "last"):
+            raise UserError(f"--checkpoint must be best or last, got {self.checkpoint!r}")
+        if self.episodes < 1 or self.workers < 1 or any(n < 1 for n in self.trials.values()):
+            raise UserError("episodes, workers and trials must be >= 1")
+
+    def runs(self, task: str) -> list[tuple[str, int]]:
+        """(variant, seed) of every training run of ``task``."""
+        if task == "drawer":
+            return [(v, s) for v in self.drawer_variants for s in self.drawer_seeds]
+        return [(v, s) for v in self.variants for s in self.seeds]
+
+
+def run_name(task: str, variant: str, seed: int) -> str:
+    return f"{task}_{variant}_s{seed}"
+
+
+@dc.dataclass
+class Stage:
+    kind: str  # one of STAGES
+    name: str
+    command: list[str]
+    done: Callable[[], bool]
+    log: Path
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "biact_drake.cli", *args]
+
+
+def _policy_config_file(plan: ReproducePlan, task: str, variant: str, seed: int) -> Path:
+    """Writes (once) the policy config of one run: the plan's config, its variant, seed and steps."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from biact_drake.policy.config import load_policy_config
+
+    path = plan.out / "configs" / f"{run_name(task, variant, seed)}.yaml"
+    config = load_policy_config(plan.config)
+    config.use_force = VARIANTS[variant]
+    config.seed = seed
+    if plan.steps is not None:
+        config.steps = plan.steps
+    config.validate()
+    text = yaml_dump_typed(config)
+    if path.exists() and path.read_text() != text:
+        raise UserError(f"{path} differs from this plan's config for that run: use another --out, or delete the run")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+
+
+def _trained(run_dir: Path, steps: int) -> bool:
+    from biact_drake.policy.checkpoint import load_checkpoint
+
+    last = run_dir / "last.pt"
+    return last.is_file() and load_checkpoint(last).step >= steps
+
+
+def _evaluated(eval_dir: Path, trials: int) -> bool:
+    path = eval_dir / "results.json"
+    return path.is_file() and json.loads(path.read_text())["summary"]["trials"] == trials
+
+
+def plan_stages(plan: ReproducePlan) -> list[Stage]:
+    """Every stage of the plan, in order, with the command that runs it and its completion test."""
+    from biact_drake.collect import existing_summary, job_attributes, plan_collection
+    from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
+    from biact_drake.policy.config import load_policy_config
+    from biact_drake.tasks import get_task
+    from biact_drake.tasks.objects import OBJECTS
+
+    policy = load_policy_config(plan.config)
+    steps = plan.steps or policy.steps
+    size = f"{policy.image_height}x{policy.image_width}"
+    cameras = CameraConfig(height=policy.image_height, width=policy.image_width)
+    logs = plan.out / "logs"
+    stages: list[Stage] = []
+    for task in plan.tasks:
+        spec = get_task(task)
+        data = plan.out / "data" / task
+        jobs = plan_collection(task, list(spec.default_objects), plan.episodes, data)
+
+        def collected(jobs=jobs):
+            attrs = [job_attributes(job, StationConfig(), cameras, RecorderConfig()) for job in jobs]
+            return all(existing_summary(job, a) is not None for job, a in zip(jobs, attrs, strict=True))
+
+        command = _cli("collect", "--task", task, "--episodes", str(plan.episodes), "--out", str(data))
+        command += ["--workers", str(plan.workers), "--camera-size", size, "--json"]
+        stages.append(Stage("collect", f"collect {task}", command, collected, logs / f"collect_{task}.log"))
+    for task in plan.tasks:
+        for variant, seed in plan.runs(task):
+            name = run_name(task, variant, seed)
+            run_dir = plan.out / "runs" / name
+            config_file = _policy_config_file(plan, task, variant, seed)
+            command = _cli("train", "--data", str(plan.out / "data" / task), "--out", str(run_dir))
+            command += ["--config", str(config_file)]
+            if (run_dir / "last.pt").exists():
+                command.append("--resume")
+            stages.append(
+                Stage(
+                    "train", f"train {name}", command, lambda d=run_dir: _trained(d, steps), logs / f"train_{name}.log"
+                )
+            )
+    for task in plan.tasks:
+        objects = (plan.objects or {}).get(task) or (
+            list(OBJECTS) if task == "pick_place" else [get_task(task).default_objects[0]]
+        )
+        trials = plan.trials.get(task, 10)
+        for variant, seed in plan.runs(task):
+            name = run_name(task, variant, seed)
+            eval_dir = plan.out / "eval" / name
+            checkpoint = plan.out / "runs" / name / f"{plan.checkpoint}.pt"
+            command = _cli("eval", "--policy", str(checkpoint), "--task", task, "--objects", ",".join(objects))
+            command += ["--trials", str(trials), "--seed", str(plan.eval_seed), "--mode", plan.mode]
+            command += ["--workers", str(plan.workers), "--out", str(eval_dir), "--resume", "--json"]
+            command += ["--label", f"{VARIANT_LABELS[variant]}, seed {seed}"]
+            if plan.time_cap is not None:
+                command += ["--time-cap", str(plan.time_cap)]
+            total = trials * len(objects)
+            stages.append(
+                Stage(
+                    "eval",
+                    f"eval {name}",
+                    command,
+                    lambda d=eval_dir, t=total: _evaluated(d, t),
+                    logs / f"eval_{name}.log",
+                )
+            )
+    return stages
+
+
+def run_stage(stage: Stage) -> float:
+    """Runs one stage's command with its output in its log; returns the wall seconds."""
+    stage.log.parent.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with stage.log.open("a") as log:
+        log.write(f"\n$ {' '.join(stage.command)}\n")
+        log.flush()
+        code = subprocess.run(stage.command, stdout=log, stderr=subprocess.STDOUT, check=False).returncode
+    if code != 0:
+        raise ReproduceError(f"stage '{stage.name}' failed (exit {code}); see {stage.log}")
+    return time.perf_counter() - start
+
+
+def reproduce(plan: ReproducePlan, *, stages: Sequence[str] = STAGES, progress=print) -> dict:
+    """Runs (or resumes) the plan's stages of the kinds in ``stages``; returns the summary."""
+    unknown = [s for s in stages if s not in STAGES]
+    if unknown:
+        raise UserError(f"unknown stages {unknown}; the stages are {', '.join(STAGES)}")
+    plan.out.mkdir(parents=True, exist_ok=True)
+    timing_path = plan.out / "logs" / "stage_seconds.json"
+    timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+    work = [s for s in plan_stages(plan) if s.kind in stages]
+    for k, stage in enumerate(work, 1):
+        if stage.done():
+            progress(f"[{k}/{len(work)}] {stage.name}: complete, kept")
+            continue
+        progress(f"[{k}/{len(work)}] {stage.name}: running (log {stage.log})")
+        seconds = run_stage(stage)
+        if not stage.done():
+            raise ReproduceError(f"stage '{stage.name}' ended without completing; see {stage.log}")
+        timing[stage.name] = timing.get(stage.name, 0.0) + seconds
+        timing_path.parent.mkdir(parents=True, exist_ok=True)
+        timing_path.write_text(json.dumps(timing, indent=1) + "\n")
+        progress(f"[{k}/{len(work)}] {stage.name}: done in {seconds / 60:.1f} min")
+    summary = write_report(plan, timing) if "report" in stages else {}
+    if summary:
+        progress(f"report: {plan.out / 'results.md'}")
+    return summary
+
+
+def _variant_results(plan: ReproducePlan, task: str) -> dict[str, list[dict]]:
+    """variant -> the results.json payloads of its evaluated seeds."""
+    found: dict[str, list[dict]] = {}
+    for variant, seed in plan.runs(task):
+        path = plan.out / "eval" / run_name(task, variant, seed) / "results.json"
+        if path.is_file():
+            found.setdefault(variant, []).append(json.loads(path.read_text()))
+    return found
+
+
+def _mean_rates(payloads: list[dict]) -> dict[str, dict[str, float]]:
+    """object -> stage -> mean success over the seeds' evaluations."""
+    objects = list(payloads[0]["summary"]["success_by_object"])
+    stages = list(payloads[0]["summary"]["success"])
+    return {
+        name: {s: float(np.mean([p["summary"]["success_by_object"][name][s] for p in payloads])) for s in stages}
+        for name in objects
+    }
+
+
+def write_report(plan: ReproducePlan, timing: dict) -> dict:
+    """results.md (ours beside the paper's, per variant and per run), results_<task>.png, summary.json."""
+    lines = ["# Reproduction results", ""]
+    summary = {"out": str(plan.out), "stage_seconds": timing, "tasks": {}}
+    for task in plan.tasks:
+        found = _variant_results(plan, task)
+        if not found:
+            continue
+        task_summary = {}
+        lines += [f"## {task}", ""]
+        means = {variant: _mean_rates(payloads) for variant, payloads in found.items()}
+        stages = list(next(iter(found.values()))[0]["summary"]["success"])
+        header = "| object | " + " | ".join(f"{VARIANT_LABELS[v]} {s}" for v in means for s in stages)
+        if task == "pick_place":
+            header += " | paper Bi-ACT / w/o force total"
+        lines += [header + " |", "|" + "---|" * (1 + len(means) * len(stages) + (task == "pick_place"))]
+        for name in next(iter(means.values())):
+            cells = [f"{100 * means[v][name][s]:.0f}" for v in means for s in stages]
+            if task == "pick_place":
+                cells.append("{} / {}".format(*PAPER_TOTAL.get(name, ("–", "–"))))
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        if task == "drawer":
+            lines += ["", f"The paper: Bi-ACT {PAPER_DRAWER} % at every stage over 5 trials."]
+        lines += ["", f"Mean over training seeds {', '.join(str(s) for _, s in plan.runs(task))}; each run:", ""]
+        for variant, payloads in found.items():
+            runs = []
+            for payload in payloads:
+                s = payload["summary"]
+                runs.append(
+                    {
+                        "label": payload["meta"].get("label"),
+                        "success": s["success"],
+                        "held_steps": s["held_steps"],
+                        "max_current_ratio": s["max_current_ratio"],
+                        "min_joint_margin_rad": s["min_joint_margin_rad"],
+                    }
+                )
+                rates = "  ".join(f"{stage} {100 * rate:.0f}" for stage, rate in s["success"].items())
+                lines.append(f"- {payload['meta'].get('label')}: {rates} (held steps {s['held_steps']})")
+            task_summary[variant] = {"mean_by_object": means[variant], "runs": runs}
+        lines.append("")
+        summary["tasks"][task] = task_summary
+        _report_figure(means, task).savefig(plan.out / f"results_{task}.png", dpi=100)
+    if timing:
+        lines += ["## Compute (wall minutes per stage)", ""]
+        lines += [f"- {name}: {seconds / 60:.1f}" for name, seconds in timing.items()]
+    (plan.out / "results.md").write_text("\n".join(lines) + "\n")
+    (plan.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def _report_figure(means: dict, task: str):
+    from matplotlib.figure import Figure
+
+    objects = list(next(iter(means.values())))
+    fig = Figure(figsize=(max(6, 1.1 * len(objects) + 2), 4), layout="constrained")
+    ax = fig.add_subplot()
+    width = 0.8 / len(means)
+    x = np.arange(len(objects))
+    for k, (variant, rates) in enumerate(means.items()):
+        values = [100 * rates[name]["total"] for name in objects]
+        ax.bar(x + (k - (len(means) - 1) / 2) * width, values, width, label=VARIANT_LABELS[variant])
+    if task == "pick_place":
+        for k, column in enumerate((0, 1)):
+            paper = [PAPER_TOTAL.get(name, (np.nan, np.nan))[column] for name in objects]
+            ax.plot(
+                x + (k - 0.5) * width,
+                paper,
+                "k_" if column == 0 else "kx",
+                markersize=14,
+                label=f"paper {('Bi-ACT', 'w/o force')[column]}",
+            )
+    ax.set_xticks(x, [name.replace("_", "\n") for name in objects])
+    ax.set_ylabel("total success (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title(f"{task}: ours (bars) and the paper's (marks)")
+    ax.legend(fontsize="small")
+    ax.grid(True, axis="y", alpha=0.3)
+    return fig

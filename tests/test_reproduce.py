@@ -1,0 +1,47 @@
+"""``biact-drake reproduce`` on a tiny plan: every stage runs and writes its outputs, and a rerun
+after any stage redoes nothing that was complete."""
+
+from __future__ import annotations
+
+import json
+
+import yaml
+from policy_support import tiny_config
+
+from biact_drake import cli
+
+
+def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump(tiny_config(steps=3, val_every=3, val_fraction=0.5).to_dict()))
+    out = tmp_path / "repro"
+    args = ["reproduce", "--out", str(out), "--task", "pick_place", "--config", str(config), "--episodes", "2"]
+    args += ["--seeds", "0", "--trials", "1", "--objects", "softball,canele", "--time-cap", "1", "--workers", "1"]
+
+    # "Killed" after the collection stage: only collection has run.
+    assert cli.main([*args, "--stages", "collect"]) == 0
+    episodes = sorted((out / "data" / "pick_place").glob("*.hdf5"))
+    assert len(episodes) == 2
+    written = {path: path.stat().st_mtime_ns for path in episodes}
+    capsys.readouterr()
+
+    assert cli.main([*args, "--json"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert "collect pick_place: complete, kept" in captured.err
+    assert {path: path.stat().st_mtime_ns for path in episodes} == written  # not recorded again
+    for variant in ("bi_act", "no_force"):
+        run = f"pick_place_{variant}_s0"
+        assert (out / "runs" / run / "last.pt").is_file() and (out / "runs" / run / "loss.png").is_file()
+        for name in ("results.json", "results.md", "results.csv", "results.png", "trials.jsonl"):
+            assert (out / "eval" / run / name).is_file(), (run, name)
+        assert (out / "logs" / f"train_{run}.log").is_file() and (out / "logs" / f"eval_{run}.log").is_file()
+        by_object = summary["tasks"]["pick_place"][variant]["mean_by_object"]
+        assert set(by_object) == {"softball", "canele"}
+    assert (out / "results.md").read_text().count("paper Bi-ACT / w/o force") == 1
+    assert (out / "results_pick_place.png").is_file() and (out / "summary.json").is_file()
+    assert set(summary["stage_seconds"]) >= {"train pick_place_bi_act_s0", "eval pick_place_no_force_s0"}
+
+    # Everything is complete: a rerun keeps it all.
+    assert cli.main(args) == 0
+    assert capsys.readouterr().out.count("complete, kept") == 5

@@ -88,9 +88,8 @@ def cmd_bench_station(args: argparse.Namespace) -> int:
 def cmd_bench_autonomous(args: argparse.Namespace) -> int:
     from biact_drake.bench import bench_autonomous
 
-    for flag in ("duration", "trials", "workers"):
-        if getattr(args, flag) <= 0:
-            raise UserError(f"--{flag} must be > 0, got {getattr(args, flag)}")
+    if args.workers < 1:
+        raise UserError(f"--workers must be >= 1, got {args.workers}")
     result = bench_autonomous(
         load_station_config(args.config),
         policy_path=args.policy,
@@ -411,6 +410,35 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_diagram(args: argparse.Namespace) -> int:
+    from biact_drake.diagram import write_diagram
+
+    out = args.out or Path(f"station_{args.mode}.svg")
+    print(f"wrote {write_diagram(args.mode, out, depth=args.depth)}")
+    return 0
+
+
+def cmd_drive(args: argparse.Namespace) -> int:
+    from pydrake.geometry import Meshcat
+
+    from biact_drake.drive import DriveSession, run_drive
+
+    meshcat = Meshcat()
+    session = DriveSession(
+        meshcat,
+        args.task,
+        args.object,
+        config=load_station_config(args.config),
+        cameras=_cameras(args.camera_size or (96, 128)),
+        record_dir=args.record,
+        seed=args.seed,
+    )
+    print(f"Meshcat: {meshcat.web_url()}  (open it; the controls are on the right, keys in `biact-drake drive -h`)")
+    takes = run_drive(session, duration=args.duration)
+    print(f"{len(takes)} take(s) saved" + (f" in {args.record}" if args.record else ""))
+    return 0
+
+
 def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
     from biact_drake.config import COMMAND_HOLDS, EXECUTION_MODES, ExecutionConfig
 
@@ -545,6 +573,30 @@ def build_parser() -> argparse.ArgumentParser:
     repro.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     repro.set_defaults(func=cmd_reproduce)
 
+    from biact_drake.drive import TASK_CHOICES
+    from biact_drake.drive import __doc__ as drive_doc
+
+    drive = subparsers.add_parser(
+        "drive",
+        help="teleoperate the leader yourself from the browser (Meshcat), recording takes",
+        description=drive_doc,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    drive.add_argument("--task", choices=TASK_CHOICES, default="pick_place")
+    drive.add_argument("--object", default=None, help="the object (default: the task's first)")
+    drive.add_argument("--record", type=Path, default=None, help="directory for the takes (episode files)")
+    drive.add_argument("--camera-size", type=_parse_image_size, default=None, help="recorded HxW (default: 96x128)")
+    drive.add_argument("--seed", type=int, default=0, help="the object's first pose")
+    drive.add_argument("--duration", type=float, default=None, help="stop after S simulated seconds (default: Quit)")
+    drive.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
+    drive.set_defaults(func=cmd_drive)
+
+    diagram = subparsers.add_parser("diagram", help="draw the station's Drake diagram (Graphviz)")
+    diagram.add_argument("--mode", choices=("teleop", "autonomous"), default="teleop")
+    diagram.add_argument("--out", type=Path, default=None, help="FILE.svg|png|pdf|dot (default: station_MODE.svg)")
+    diagram.add_argument("--depth", type=int, default=1, help="levels of nested diagrams drawn open (default: 1)")
+    diagram.set_defaults(func=cmd_diagram)
+
     bench = subparsers.add_parser("bench", help="benchmarks that print measured figures")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     station = bench_sub.add_parser("station", help="teleoperation diagram vs bare plant, per step")
@@ -584,9 +636,23 @@ def _add_policy_commands(subparsers, bench_sub) -> None:
     add_bench_policy_parser(bench_sub)
 
 
+# Numeric flags checked before any command runs: one line naming the flag, never a traceback.
+POSITIVE_FLAGS = ("duration", "trials", "drawer_trials", "episodes", "collect_episodes", "steps", "time_cap", "depth")
+NONNEGATIVE_FLAGS = ("seed", "workers", "execute_steps", "force_cutoff", "loader_workers")
+
+
+def check_flags(args: argparse.Namespace) -> None:
+    for names, test, words in ((POSITIVE_FLAGS, lambda v: v > 0, "> 0"), (NONNEGATIVE_FLAGS, lambda v: v >= 0, ">= 0")):
+        for name in names:
+            value = getattr(args, name, None)
+            if value is not None and not test(value):
+                raise UserError(f"--{name.replace('_', '-')} must be {words}, got {value}")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_flags(args)
         return args.func(args) or 0
     except (UserError, FileNotFoundError, FileExistsError) as error:
         print(f"biact-drake {args.command}: {error}", file=sys.stderr)

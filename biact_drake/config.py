@@ -40,12 +40,33 @@ def _per_joint(name: str, values, *, positive: bool = False, nonnegative: bool =
 
 
 def _scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False):
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{name} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ConfigError(f"{name} must be > 0, got {value}")
-    if nonnegative and value < 0:
-        raise ConfigError(f"{name} must be >= 0, got {value}")
+    check_number(name, value, low=0.0 if positive or nonnegative else -math.inf, low_open=positive)
+
+
+def check_number(
+    name: str,
+    value,
+    *,
+    low: float = -math.inf,
+    high: float = math.inf,
+    low_open: bool = False,
+    error: type[Exception] | None = None,
+) -> None:
+    """A finite number in [low, high] (or (low, high] with ``low_open``), else ``error`` (ConfigError)
+    naming the field. The one range check of every config dataclass here and in the policy."""
+    error = error or ConfigError
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise error(f"{name} must be a finite number, got {value!r}")
+    if value < low or (low_open and value == low) or value > high:
+        if high == math.inf:
+            raise error(f"{name} must be {'>' if low_open else '>='} {low:g}, got {value}")
+        raise error(f"{name} = {value} is outside {'(' if low_open else '['}{low:g}, {high:g}]")
+
+
+def check_positive_int(name: str, value, *, error: type[Exception] | None = None) -> None:
+    """An integer (not a bool) ≥ 1, else ``error`` (ConfigError) naming the field."""
+    if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+        raise (error or ConfigError)(f"{name} must be a positive integer, got {value!r}")
 
 
 def _fill(n: int, value: float):
@@ -191,6 +212,11 @@ class StationConfig(_Validated):
     follower_base: list[float] = _vector(0.0, 0.0, 0.0)
     # Both arms start here (rad, motor side).
     initial_positions: list[float] = _vector(0.0, -0.3, 0.3, 0.6, 1.0)
+    # Where Meshcat's camera starts (world, m) and what it looks at: in front of the table and to
+    # the follower's side, so both arms, the stand, the circle and the drawer fill the view (the
+    # browser's default is framed for a robot ten times this size).
+    view_position: list[float] = _vector(0.50, -0.30, 0.34)
+    view_target: list[float] = _vector(0.12, 0.14, 0.05)
     motor: MotorConfig = dc.field(default_factory=MotorConfig)
     nominal: NominalModelConfig = dc.field(default_factory=NominalModelConfig)
     observer: ObserverConfig = dc.field(default_factory=ObserverConfig)
@@ -208,7 +234,7 @@ class StationConfig(_Validated):
                 "discrete_contact_approximation must be 'sap', 'similar' or 'lagged' (the gripper's "
                 f"coupler constraint needs a SAP-family solver), got {self.discrete_contact_approximation!r}"
             )
-        for name in ("leader_base", "follower_base"):
+        for name in ("leader_base", "follower_base", "view_position", "view_target"):
             base = getattr(self, name)
             if len(base) != 3:
                 raise ConfigError(f"{name} needs 3 values (x, y, z), got {len(base)}")
@@ -257,9 +283,7 @@ class CameraConfig(_Validated):
 
     def validate(self):
         for name in ("height", "width"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-                raise ConfigError(f"cameras.{name} must be a positive integer, got {value!r}")
+            check_positive_int(f"cameras.{name}", getattr(self, name))
         for name in ("overhead_fov_y_deg", "gripper_fov_y_deg"):
             value = getattr(self, name)
             _scalar(f"cameras.{name}", value, positive=True)
@@ -353,9 +377,11 @@ class ExecutionConfig(_Validated):
         _scalar("execution.velocity_margin", self.velocity_margin, nonnegative=True)
 
 
-def load_config(schema: type, filename: str | Path | None = None, *, data: str | None = None):
-    """Loads one of these config dataclasses from a YAML file or string (unknown keys are errors)
-    and validates it; with neither, the defaults."""
+def load_config(
+    schema: type, filename: str | Path | None = None, *, data: str | None = None, error: type[Exception] | None = None
+):
+    """Loads one of these config dataclasses from a YAML file or string (unknown keys are errors,
+    raised as ``error``, by default ConfigError) and validates it; with neither, the defaults."""
     try:
         if data is not None:
             config = yaml_load_typed(schema=schema, data=data)
@@ -363,8 +389,8 @@ def load_config(schema: type, filename: str | Path | None = None, *, data: str |
             config = yaml_load_typed(schema=schema, filename=str(filename))
         else:
             config = schema()
-    except RuntimeError as error:  # yaml_load_typed reports unknown keys as RuntimeError
-        raise ConfigError(str(error)) from error
+    except RuntimeError as cause:  # yaml_load_typed reports unknown keys as RuntimeError
+        raise (error or ConfigError)(str(cause)) from cause
     config.validate()
     return config
 

@@ -88,6 +88,8 @@ class EpisodeRecorder(LeafSystem):
         }
         self.DeclareInitializationPublishEvent(self._start)
         self.DeclarePeriodicPublishEvent(self.period, 0.0, self._sample)
+        # Sampling; a console that records takes (biact_drake.drive) switches it with start()/stop().
+        self.active = True
         self.clear()
 
     def clear(self) -> None:
@@ -97,11 +99,22 @@ class EpisodeRecorder(LeafSystem):
         self._positions: list[np.ndarray] = []
         self._images: dict[str, list[np.ndarray]] = {name: [] for name in self.camera_names}
 
+    def start(self) -> None:
+        """Starts a new take: forgets the samples so far and samples from the next record time."""
+        self.clear()
+        self.active = True
+
+    def stop(self) -> None:
+        """Stops sampling (the samples so far stay, for :meth:`episode` or :meth:`write`)."""
+        self.active = False
+
     def _start(self, context) -> EventStatus:
         self.clear()
         return EventStatus.Succeeded()
 
     def _sample(self, context) -> EventStatus:
+        if not self.active:
+            return EventStatus.DidNothing()
         self._times.append(context.get_time())
         for role, port in self.state_inputs.items():
             self._states[role].append(np.array(port.Eval(context), dtype=np.float64))

@@ -17,7 +17,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from biact_drake.config import StationConfig, load_station_config
 from biact_drake.episodes import CAMERA_NAMES, NO_OBJECT, Episode
-from biact_drake.station import ARM_ROLES, FOLLOWER, AddStationPlant, SceneHook
+from biact_drake.station import ARM_ROLES, FOLLOWER, AddStationPlant, SceneHook, frame_meshcat
 
 # Left to right in the replay video.
 VIDEO_CAMERAS = CAMERA_NAMES
@@ -69,6 +69,7 @@ def replay_in_meshcat(episode: Episode, meshcat: Meshcat, *, prefix: str = "repl
     visualizer = MeshcatVisualizer.AddToBuilder(
         builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, prefix=prefix)
     )
+    frame_meshcat(meshcat, config)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)

@@ -395,7 +395,14 @@ def _ExportSceneOutputs(builder, config, scene, plant, scene_graph, follower: Ar
             builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, prefix="station")
         )
         visualizer.set_name(VISUALIZER)
+        frame_meshcat(meshcat, config)
     return images
+
+
+def frame_meshcat(meshcat: Meshcat, config: StationConfig) -> None:
+    """Points Meshcat's camera at the lab (``config.view_position`` → ``view_target``); a page saved
+    with ``StaticHtml`` keeps the pose."""
+    meshcat.SetCameraPose(np.asarray(config.view_position, float), np.asarray(config.view_target, float))
 
 
 def _instance_motor_projection(plant: MultibodyPlant, arm: ArmJoints) -> np.ndarray:

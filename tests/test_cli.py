@@ -59,3 +59,33 @@ def test_bench_station_prints_its_figures():
     figures = json.loads(result.stdout)
     assert {"plant_step_us", "diagram_step_us", "ratio", "real_time_factor"} <= figures.keys()
     assert figures["ratio"] == pytest.approx(figures["diagram_step_us"] / figures["plant_step_us"])
+
+
+def test_diagram_draws_both_stations(tmp_path):
+    import shutil
+
+    dot = tmp_path / "autonomous.dot"
+    assert run_cli("diagram", "--mode", "autonomous", "--out", str(dot)).returncode == 0
+    text = dot.read_text()
+    for name in ("policy", "command_hold", "controller", "observer", "gripper_camera", "force_filter"):
+        assert f"name={name}" in text, name
+    if shutil.which("dot"):
+        svg = tmp_path / "teleop.svg"
+        result = run_cli("diagram", "--mode", "teleop", "--out", str(svg))
+        assert result.returncode == 0, result.stderr
+        assert svg.read_text().lstrip().startswith("<?xml") and "name=operator" in svg.read_text()
+
+
+@pytest.mark.parametrize(
+    ("args", "flag"),
+    [
+        (["teleop", "--duration", "-3"], "--duration"),
+        (["train", "--data", ".", "--out", "x", "--steps", "0"], "--steps"),
+        (["bench", "autonomous", "--trials", "0"], "--trials"),
+        (["drive", "--duration", "0"], "--duration"),
+    ],
+)
+def test_a_bad_value_is_one_line_naming_the_flag(args, flag):
+    result = run_cli(*args)
+    assert result.returncode == 2, result.stderr
+    assert flag in result.stderr and len(result.stderr.strip().splitlines()) == 1, result.stderr

@@ -75,7 +75,9 @@ def test_a_kept_file_must_belong_to_this_collection(collection):
 
     out, jobs, _ = collection
     with pytest.raises(CollectionMismatchError, match=r"episode_000_softball\.hdf5.*seed is 0, this job's 700000"):
-        list(collect(plan_collection("pick_place", ["softball", "foam_ball"], 2, out, seed=7), StationConfig(), CAMERAS))
+        list(
+            collect(plan_collection("pick_place", ["softball", "foam_ball"], 2, out, seed=7), StationConfig(), CAMERAS)
+        )
     with pytest.raises(CollectionMismatchError, match=r"camera_config is 'height: 96', this job's 'height: 48'"):
         list(collect(jobs, StationConfig(), CameraConfig(height=48, width=64)))
     # The drawer's file names equal pick-and-place's: the task tells them apart.

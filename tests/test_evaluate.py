@@ -57,7 +57,9 @@ def test_a_trained_policy_drives_the_station_and_foreign_cameras_are_refused(che
         StationConfig(),
         policy=policy,
         execution=ExecutionConfig(mode="ensemble"),
-        scene=task.make_scene("canele", task.object_pose("canele", ev.EVAL_SEED_BASE, StationConfig().initial_positions)),
+        scene=task.make_scene(
+            "canele", task.object_pose("canele", ev.EVAL_SEED_BASE, StationConfig().initial_positions)
+        ),
         cameras=cameras,
     )
     simulator = Simulator(station)

@@ -43,13 +43,8 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from biact_drake.policy.config import PolicyConfigError
     from biact_drake.policy.train import train  # torch is imported only when a policy command runs
 
-    if args.steps is not None and args.steps < 1:
-        raise PolicyConfigError(f"--steps must be a positive integer, got {args.steps}")
-    if args.loader_workers < 0:
-        raise PolicyConfigError(f"--loader-workers must be >= 0, got {args.loader_workers}")
     config = None if args.resume and args.config is None else load_policy_config(args.config or "cpu")
     result = train(
         args.data,

@@ -10,9 +10,7 @@ import dataclasses as dc
 import math
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_load_typed
-
-from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, check_number, check_positive_int, load_config
 from biact_drake.episodes import CAMERA_NAMES
 from biact_drake.errors import UserError
 
@@ -108,16 +106,12 @@ class PolicyConfig:
 
     def validate(self) -> None:
         def positive_int(name: str):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-                raise PolicyConfigError(f"policy.{name} must be a positive integer, got {value!r}")
+            check_positive_int(f"policy.{name}", getattr(self, name), error=PolicyConfigError)
 
         def number(name: str, low: float, high: float = math.inf, *, low_open: bool = False):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-                raise PolicyConfigError(f"policy.{name} must be a finite number, got {value!r}")
-            if value < low or (low_open and value == low) or value > high:
-                raise PolicyConfigError(f"policy.{name} = {value} is outside {'(' if low_open else '['}{low}, {high}]")
+            check_number(
+                f"policy.{name}", getattr(self, name), low=low, high=high, low_open=low_open, error=PolicyConfigError
+            )
 
         for name in ("image_height", "image_width", "chunk_size", "hidden_dim", "ffn_dim", "num_heads"):
             positive_int(name)
@@ -198,9 +192,4 @@ def load_policy_config(name_or_path: str | Path | None = None, *, data: str | No
         data = path.read_text()
     if data is None:
         return PolicyConfig()
-    try:
-        config = yaml_load_typed(schema=PolicyConfig, data=data)
-    except RuntimeError as e:  # unknown keys
-        raise PolicyConfigError(str(e)) from e
-    config.validate()  # the loader assigns fields after __init__
-    return config
+    return load_config(PolicyConfig, data=data, error=PolicyConfigError)

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import MatrixGain, Multiplexer, Saturation
+from pydrake.systems.primitives import Adder, AffineSystem, DiscreteTimeDelay, MatrixGain, Multiplexer, Saturation
 
 from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, ControllerConfig, NominalModelConfig
-from biact_drake.observers import linear_map
+from biact_drake.observers import linear_map, sample_and_hold
 
 # One arm's row of ArmObserver's ``estimates``: [θ, ω̂, τ̂_res, τ̂_dis].
 ESTIMATE_SIZE = ARM_STATE_SIZE + NUM_JOINTS
@@ -68,7 +68,15 @@ class BilateralController(Diagram):
         - current
     """
 
-    def __init__(self, gains: ControllerConfig, nominal: NominalModelConfig, *, autonomous: bool = False):
+    def __init__(
+        self,
+        gains: ControllerConfig,
+        nominal: NominalModelConfig,
+        *,
+        autonomous: bool = False,
+        period: float | None = None,
+        initial_input: np.ndarray | None = None,
+    ):
         super().__init__()
         gains.validate()
         nominal.validate()
@@ -86,19 +94,79 @@ class BilateralController(Diagram):
         input_size = ESTIMATE_SIZE + ARM_STATE_SIZE if autonomous else 2 * ESTIMATE_SIZE
         limit = nominal.current_limit * np.ones(n)
 
+        matrix = linear_map(law, input_size) / nominal.torque_constant
+        delay_steps = 0
+        if gains.communication_delay > 0:
+            if period is None or initial_input is None:
+                raise ValueError("a communication delay needs the control period and the initial input")
+            delay_steps = round(gains.communication_delay / period)
+            initial_input = np.asarray(initial_input, dtype=float)
+
         builder = DiagramBuilder()
-        law_gain = builder.AddNamedSystem("law", MatrixGain(linear_map(law, input_size) / nominal.torque_constant))
         saturation = builder.AddNamedSystem("current_limit", Saturation(-limit, limit))
-        builder.Connect(law_gain.get_output_port(), saturation.get_input_port())
         if autonomous:
             inputs = builder.AddNamedSystem("inputs", Multiplexer([ESTIMATE_SIZE, ARM_STATE_SIZE]))
-            builder.Connect(inputs.get_output_port(), law_gain.get_input_port())
             builder.ExportInput(inputs.get_input_port(0), "estimates")
             builder.ExportInput(inputs.get_input_port(1), "leader_command")
+            stacked = inputs.get_output_port()
         else:
-            builder.ExportInput(law_gain.get_input_port(), "estimates")
+            stacked = None
+        if delay_steps == 0:
+            law_gain = builder.AddNamedSystem("law", MatrixGain(matrix))
+            laws = [law_gain]
+        else:
+            # Each driven arm's own estimates act now, its partner's delay_steps control periods late.
+            # The delay line holds the input's change since the start (it starts empty, at zero), so
+            # for its first steps the partner is seen where it started.
+            own = _own_columns(matrix, num_driven, autonomous)
+            cross = np.where(own, 0.0, matrix)
+            law_gain = builder.AddNamedSystem("law", MatrixGain(np.where(own, matrix, 0.0)))
+            change = builder.AddNamedSystem("change_since_start", _affine_gain(np.eye(input_size), -initial_input))
+            # Measured in this loop: a DiscreteTimeDelay of N steps delays the current by N + 1
+            # periods, a sample-and-hold by one.
+            line = (
+                sample_and_hold(input_size, period, np.zeros(input_size))
+                if delay_steps == 1
+                else DiscreteTimeDelay(period, delay_steps - 1, input_size)
+            )
+            delay = builder.AddNamedSystem("communication_delay", line)
+            partner = builder.AddNamedSystem("partner_law", _affine_gain(cross, cross @ initial_input))
+            builder.Connect(change.get_output_port(), delay.get_input_port())
+            builder.Connect(delay.get_output_port(), partner.get_input_port())
+            laws = [law_gain, partner]
+        adder = builder.AddNamedSystem("law_sum", Adder(len(laws), n)) if len(laws) > 1 else None
+        for k, gain in enumerate(laws):
+            builder.Connect(gain.get_output_port(), adder.get_input_port(k) if adder else saturation.get_input_port())
+        if adder is not None:
+            builder.Connect(adder.get_output_port(), saturation.get_input_port())
+        targets = [law_gain.get_input_port()] + ([change.get_input_port()] if delay_steps else [])
+        if autonomous:
+            for port in targets:
+                builder.Connect(stacked, port)
+        else:
+            builder.ExportInput(targets[0], "estimates")
+            for port in targets[1:]:
+                builder.ConnectInput("estimates", port)
         builder.ExportOutput(saturation.get_output_port(), "current")
         builder.BuildInto(self)
         self.estimates_input = self.GetInputPort("estimates")
         self.leader_command_input = self.GetInputPort("leader_command") if autonomous else None
         self.current_output = self.GetOutputPort("current")
+
+
+def _own_columns(matrix: np.ndarray, num_driven: int, autonomous: bool) -> np.ndarray:
+    """Boolean mask of ``matrix`` (rows: driven arms' currents, columns: the law's input): True where
+    a row reads its own arm's estimates, False where it reads its partner's state."""
+    own = np.zeros(matrix.shape, dtype=bool)
+    for arm in range(num_driven):
+        rows = slice(arm * NUM_JOINTS, (arm + 1) * NUM_JOINTS)
+        own[rows, arm * ESTIMATE_SIZE : (arm + 1) * ESTIMATE_SIZE] = True
+    return own
+
+
+def _affine_gain(matrix: np.ndarray, offset: np.ndarray) -> AffineSystem:
+    """The stateless y = matrix · u + offset (a continuous AffineSystem without state)."""
+    rows, cols = matrix.shape
+    return AffineSystem(
+        np.zeros((0, 0)), np.zeros((0, cols)), np.zeros(0), np.zeros((rows, 0)), matrix, np.asarray(offset, float)
+    )

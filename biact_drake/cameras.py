@@ -24,6 +24,8 @@ Camera frames are Drake's: +z along the optical axis, +x to the image's right, +
 
 from __future__ import annotations
 
+import dataclasses as dc
+
 import numpy as np
 from pydrake.geometry import (
     ClippingRange,
@@ -44,7 +46,13 @@ from pydrake.systems.framework import DiagramBuilder, OutputPort
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
-from biact_drake.config import CameraConfig, StationConfig
+from biact_drake.config import (
+    CEILING_LIGHT_INTENSITY,
+    HEADLIGHT_INTENSITY,
+    CameraConfig,
+    PerturbationConfig,
+    StationConfig,
+)
 from biact_drake.station import ARM_ROLES, FOLLOWER, LEADER, PopulateStationModels, SceneHook
 
 OVERHEAD, GRIPPER = "overhead", "gripper"
@@ -54,12 +62,21 @@ RENDERER = "vtk"
 RENDER_SCENE_GRAPH = "render_scene_graph"
 
 
-def _lights() -> list[LightParameter]:
+def _lights(perturbation: PerturbationConfig) -> list[LightParameter]:
     """A ceiling light (world frame, from above and slightly behind the follower) and a weaker
-    headlight on each camera, so that the table's top is lit from every camera's angle."""
+    headlight on each camera, so that the table's top is lit from every camera's angle; a sweep's
+    ``perturbation`` scales them and turns the ceiling light."""
+    scale = perturbation.light_scale
     return [
-        LightParameter(type="directional", frame="world", direction=[0.2, 0.3, -1.0], intensity=0.8),
-        LightParameter(type="directional", frame="camera", direction=[0.0, 0.0, 1.0], intensity=0.4),
+        LightParameter(
+            type="directional",
+            frame="world",
+            direction=list(perturbation.light_direction),
+            intensity=CEILING_LIGHT_INTENSITY * scale,
+        ),
+        LightParameter(
+            type="directional", frame="camera", direction=[0.0, 0.0, 1.0], intensity=HEADLIGHT_INTENSITY * scale
+        ),
     ]
 
 
@@ -105,6 +122,7 @@ def AddCameras(
     scene: SceneHook | None,
     plant: MultibodyPlant,
     cameras: CameraConfig,
+    perturbation: PerturbationConfig | None = None,
 ) -> dict[str, OutputPort]:
     """Adds the rendering-only scene and the two cameras; returns their color image ports by camera name.
 
@@ -113,8 +131,17 @@ def AddCameras(
     ``ImageRgba8U`` images of ``cameras.height`` × ``cameras.width``.
     """
     cameras.validate()
+    perturbation = perturbation or PerturbationConfig()
+    offset = list(perturbation.camera_offset)
+    if any(offset):
+        moved = {}
+        for camera in (OVERHEAD, GRIPPER):
+            for part in ("position", "target"):
+                name = f"{camera}_{part}"
+                moved[name] = [a + b for a, b in zip(getattr(cameras, name), offset, strict=True)]
+        cameras = dc.replace(cameras, **moved)
     scene_graph = builder.AddNamedSystem(RENDER_SCENE_GRAPH, SceneGraph())
-    scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(lights=_lights())))
+    scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams(lights=_lights(perturbation))))
     render_plant = MultibodyPlant(config.time_step)
     render_plant.set_name("render_plant")
     # Same solver family as the physics plant, so the gripper's mimic coupler parses the same way.

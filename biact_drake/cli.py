@@ -235,7 +235,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     summaries = []
     with tqdm(total=len(jobs), desc=f"{args.task} episodes", unit="ep", file=sys.stderr) as progress:
-        for summary in collect(jobs, config, cameras, RecorderConfig(), workers=args.workers):
+        for summary in collect(jobs, config, cameras, RecorderConfig(), workers=args.workers, ray=args.ray):
             summaries.append(summary)
             progress.set_postfix_str(f"{summary.object_name} {'new' if summary.new else 'kept'}")
             progress.update()
@@ -282,23 +282,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 0
     if args.policy is None or args.task is None:
         raise ev.EvaluationError("eval needs --policy and --task (or --compare DIR_A DIR_B)")
-    setup = ev.EvalSetup(
-        policy=str(args.policy),
-        task=args.task,
-        config=load_station_config(args.config),
-        execution=_execution(args),
-        record_dir=Path(args.out) / "trials" if args.record else None,
-        time_cap=args.time_cap,
-    )
-    ev.check_setup(setup)
-    if setup.is_replay:
-        jobs = ev.plan_replay(setup.policy.removeprefix(ev.REPLAY_PREFIX), args.task)
-    else:
-        policy = ev.load_policy(setup)  # a missing, foreign or other-task checkpoint fails here, once
-        seeds = [e["seed"] for e in (policy.training_data or {}).get("episodes", [])]
-        jobs = ev.plan_trials(
-            args.task, _objects(args.task, args.objects), args.trials, args.seed, training_seeds=seeds
-        )
+    setup, jobs = _eval_setup_and_jobs(args, Path(args.out) / "trials" if args.record else None)
     with tqdm(total=len(jobs), desc=f"{args.task} trials", unit="trial", file=sys.stderr) as progress:
 
         def on_result(result, new):
@@ -308,7 +292,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             progress.update()
 
         results, wall = ev.run_evaluation(
-            setup, jobs, args.out, workers=args.workers, resume=args.resume, on_result=on_result
+            setup, jobs, args.out, workers=args.workers, ray=args.ray, resume=args.resume, on_result=on_result
         )
     summary = ev.summarize_trials(results, wall)
     paths = ev.write_results(args.out, results, summary, ev.run_meta(setup, label=args.label, seed=args.seed))
@@ -372,8 +356,64 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep_factors() -> list[str]:
+    from biact_drake.sweep import FACTORS
+
+    return list(FACTORS)
+
+
 def _csv(text: str) -> list[str]:
     return [item.strip() for item in text.split(",") if item.strip()]
+
+
+def _eval_setup_and_jobs(args: argparse.Namespace, record_dir: Path | None = None):
+    """The EvalSetup and trial jobs of ``eval``'s and ``sweep``'s shared flags."""
+    from biact_drake import evaluate as ev
+
+    if args.policy is None or args.task is None:
+        raise ev.EvaluationError(f"{args.command} needs --policy and --task")
+    setup = ev.EvalSetup(
+        policy=str(args.policy),
+        task=args.task,
+        config=load_station_config(args.config),
+        execution=_execution(args),
+        record_dir=record_dir,
+        time_cap=args.time_cap,
+    )
+    ev.check_setup(setup)
+    if setup.is_replay:
+        return setup, ev.plan_replay(setup.policy.removeprefix(ev.REPLAY_PREFIX), args.task)
+    policy = ev.load_policy(setup)  # a missing, foreign or other-task checkpoint fails here, once
+    seeds = [e["seed"] for e in (policy.training_data or {}).get("episodes", [])]
+    jobs = ev.plan_trials(args.task, _objects(args.task, args.objects), args.trials, args.seed, training_seeds=seeds)
+    return setup, jobs
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from biact_drake.sweep import parse_vary, run_sweep
+
+    name, values = parse_vary(args.vary)
+    setup, jobs = _eval_setup_and_jobs(args)
+    with tqdm(total=len(jobs) * len(values), desc=f"sweep {name}", unit="trial", file=sys.stderr) as progress:
+        sweep = run_sweep(
+            setup,
+            jobs,
+            name,
+            values,
+            args.out,
+            workers=args.workers,
+            ray=args.ray,
+            resume=args.resume,
+            on_result=lambda result, new: progress.update(),
+        )
+    if args.json:
+        _print_json(sweep)
+    else:
+        print((Path(args.out) / "sweep.md").read_text())
+        print(f"sweep in {args.out} (sweep.json, sweep.csv, sweep.md, sweep.png)")
+    return 0
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -493,6 +533,12 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--out", type=Path, required=True, help="directory of episode files")
     collect.add_argument("--workers", type=int, default=1, help="worker processes")
     collect.add_argument(
+        "--ray",
+        default=None,
+        metavar="local|auto|ADDRESS",
+        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
+    )
+    collect.add_argument(
         "--camera-size", type=_parse_image_size, default=None, help="camera HxW (default: CameraConfig's 360x640)"
     )
     collect.add_argument("--seed", type=int, default=0)
@@ -520,6 +566,12 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
     _add_execution_arguments(evaluate)
     evaluate.add_argument("--workers", type=int, default=1, help="worker processes")
+    evaluate.add_argument(
+        "--ray",
+        default=None,
+        metavar="local|auto|ADDRESS",
+        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
+    )
     evaluate.add_argument("--out", type=Path, default=Path("eval_results"), help="directory for the results")
     evaluate.add_argument("--record", action="store_true", help="also write every trial as an episode file")
     evaluate.add_argument(
@@ -548,6 +600,28 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     run.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     run.set_defaults(func=cmd_run)
+
+    sweep = subparsers.add_parser("sweep", help="success per stage against the values of one robustness factor")
+    sweep.add_argument("--policy", default=None, help="a checkpoint (.pt), or replay:EPISODE_DIR (the oracle)")
+    sweep.add_argument("--task", choices=TASKS, default=None)
+    sweep.add_argument("--objects", default=None, help="all | comma-separated names (default: all nine)")
+    sweep.add_argument("--trials", type=int, default=3, help="trials per object and value (default: 3)")
+    sweep.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
+    sweep.add_argument("--vary", required=True, help="NAME=v1,v2,...: " + ", ".join(_sweep_factors()))
+    _add_execution_arguments(sweep)
+    sweep.add_argument("--workers", type=int, default=1)
+    sweep.add_argument(
+        "--ray",
+        default=None,
+        metavar="local|auto|ADDRESS",
+        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
+    )
+    sweep.add_argument("--out", type=Path, default=Path("sweep_results"))
+    sweep.add_argument("--resume", action="store_true", help="keep finished trials of each value")
+    sweep.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")
+    sweep.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
+    sweep.add_argument("--json", action="store_true")
+    sweep.set_defaults(func=cmd_sweep)
 
     repro = subparsers.add_parser(
         "reproduce", help="the paper's experiments end to end: collect, train, evaluate, report (resumable)"

@@ -11,7 +11,6 @@ two collections never mix in one folder.
 from __future__ import annotations
 
 import dataclasses as dc
-import multiprocessing
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -46,6 +45,12 @@ class EpisodeSummary:
     stages: dict[str, bool]
     wall_seconds: float  # 0 for an episode found on disk
     new: bool
+    error: str | None = None  # why it could not be recorded (a Ray worker lost twice, an exception)
+
+    @classmethod
+    def failed(cls, item, message: str) -> EpisodeSummary:
+        job = item[0]
+        return cls(job.index, job.object_name, 0, 0.0, {}, 0.0, new=False, error=message)
 
 
 def plan_collection(task: str, objects: Sequence[str], episodes: int, out: Path, seed: int = 0) -> list[EpisodeJob]:
@@ -141,8 +146,14 @@ def collect(
     recorder: RecorderConfig | None = None,
     *,
     workers: int = 1,
+    ray: str | None = None,
 ) -> Iterator[EpisodeSummary]:
-    """Records the jobs not yet on disk; yields one summary per job (found or new) as it is done."""
+    """Records the jobs not yet on disk; yields one summary per job (found or new) as it is done.
+
+    The recordings run in this process, ``workers`` spawned processes, or Ray tasks (``ray``, see
+    :mod:`biact_drake.executor`)."""
+    from biact_drake.executor import Executor, run_jobs
+
     recorder = recorder or RecorderConfig()
     todo = []
     for job in jobs:
@@ -152,17 +163,14 @@ def collect(
         else:
             job.path.parent.mkdir(parents=True, exist_ok=True)
             todo.append((job, config, cameras, recorder))
-    if workers <= 1 or len(todo) <= 1:
-        for item in todo:
-            yield _record(item)
-        return
-    # Spawned workers: each builds its own Drake diagrams (nothing Drake-side is shared or pickled).
-    with multiprocessing.get_context("spawn").Pool(min(workers, len(todo))) as pool:
-        yield from pool.imap_unordered(_record, todo)
+    # Each worker builds its own Drake diagrams: nothing Drake-side is shared or pickled.
+    yield from run_jobs(_record, todo, Executor(workers=workers, ray=ray), failure=EpisodeSummary.failed)
 
 
 def summarize(summaries: Sequence[EpisodeSummary], wall_seconds: float) -> dict:
     """Totals of a collection: episodes, steps, durations and per-stage success of the demonstrations."""
+    failed = [s for s in summaries if s.error is not None]
+    summaries = [s for s in summaries if s.error is None]
     found = {stage for s in summaries for stage in s.stages}
     order = list(DRAWER_STAGES) + [stage for stage in STAGES if stage not in DRAWER_STAGES]
     stages = [stage for stage in order if stage in found] + sorted(found - set(order))
@@ -181,6 +189,7 @@ def summarize(summaries: Sequence[EpisodeSummary], wall_seconds: float) -> dict:
         "success_by_object": by_object,
         "wall_seconds": wall_seconds,
         "episodes_per_minute": 60.0 * len(new) / wall_seconds if new and wall_seconds > 0 else None,
+        "failed": [{"index": s.index, "object": s.object_name, "error": s.error} for s in failed],
     }
 
 

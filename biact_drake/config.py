@@ -169,7 +169,7 @@ class ObserverConfig(_Validated):
 
 @dc.dataclass
 class ControllerConfig(_Validated):
-    """Gains of the four-channel bilateral law (DESIGN.md "Control")."""
+    """Gains of the four-channel bilateral law (docs/design.md "Control")."""
 
     # Kp, 1/s² (acceleration per radian of error).
     position_gain: list[float] = _fill(NUM_JOINTS, 400.0)
@@ -177,11 +177,16 @@ class ControllerConfig(_Validated):
     velocity_gain: list[float] = _fill(NUM_JOINTS, 40.0)
     # Kf, dimensionless torque gain on τ̂_l + τ̂_f. 0 turns the force channel off.
     force_gain: list[float] = _fill(NUM_JOINTS, 1.0)
+    # Communication delay, s (a whole number of control periods): each arm's law sees its
+    # partner's state this late (teleop: the other arm; autonomous: the policy's command), as when
+    # a real leader and follower sit apart. 0: the partner of the same control step.
+    communication_delay: float = 0.0
 
     def validate(self):
         _per_joint("controller.position_gain", self.position_gain, nonnegative=True)
         _per_joint("controller.velocity_gain", self.velocity_gain, nonnegative=True)
         _per_joint("controller.force_gain", self.force_gain, nonnegative=True)
+        _scalar("controller.communication_delay", self.communication_delay, nonnegative=True)
 
 
 @dc.dataclass
@@ -229,6 +234,9 @@ class StationConfig(_Validated):
         ratio = self.control_period / self.time_step
         if abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError("control_period must be a whole multiple of time_step")
+        delay = self.controller.communication_delay / self.control_period
+        if abs(delay - round(delay)) > 1e-6:
+            raise ConfigError("controller.communication_delay must be a whole multiple of control_period")
         if self.discrete_contact_approximation not in ("sap", "similar", "lagged"):
             raise ConfigError(
                 "discrete_contact_approximation must be 'sap', 'similar' or 'lagged' (the gripper's "
@@ -333,6 +341,55 @@ class RecorderConfig(_Validated):
     def validate(self):
         _scalar("recorder.record_rate_hz", self.record_rate_hz, positive=True)
         _scalar("recorder.force_filter_cutoff_hz", self.force_filter_cutoff_hz, nonnegative=True)
+
+
+# The rendering scene's ceiling light: its direction in the world (from above, slightly behind
+# the follower) and intensity; each camera also carries a weaker headlight.
+CEILING_LIGHT_DIRECTION = (0.2, 0.3, -1.0)
+CEILING_LIGHT_INTENSITY, HEADLIGHT_INTENSITY = 0.8, 0.4
+
+
+@dc.dataclass
+class PerturbationConfig(_Validated):
+    """Changes to an evaluation trial for robustness studies; every default changes nothing.
+
+    Each field changes only what it names: the lights and cameras only the rendered images, the
+    object's offset and mass only the object, the torque noise only the τ̂ the policy reads. The
+    communication delay is the controller's (``controller.communication_delay``).
+    """
+
+    # Multiplies the intensity of every light of the rendering scene.
+    light_scale: float = 1.0
+    # The ceiling light's direction (world; need not be unit length).
+    light_direction: list[float] = _vector(*CEILING_LIGHT_DIRECTION)
+    # Added to both cameras' positions and targets (m, in each camera's parent frame).
+    camera_offset: list[float] = _vector(0.0, 0.0, 0.0)
+    # Added to the object's start position on the stand (m, world x and y).
+    object_offset: list[float] = _vector(0.0, 0.0)
+    # Multiplies the mass (and inertia) of every body of the object.
+    object_mass_scale: float = 1.0
+    # Standard deviation (N·m) of Gaussian noise added, per policy step, to the τ̂ the policy reads.
+    torque_noise: float = 0.0
+    noise_seed: int = 0
+
+    def validate(self):
+        _scalar("perturbation.light_scale", self.light_scale, nonnegative=True)
+        for name, size in (("light_direction", 3), ("camera_offset", 3), ("object_offset", 2)):
+            vector = getattr(self, name)
+            if len(vector) != size:
+                raise ConfigError(f"perturbation.{name} needs {size} values, got {len(vector)}")
+            for value in vector:
+                _scalar(f"perturbation.{name}", value)
+        if math.hypot(*self.light_direction) < 1e-9:
+            raise ConfigError("perturbation.light_direction must be nonzero")
+        _scalar("perturbation.object_mass_scale", self.object_mass_scale, positive=True)
+        _scalar("perturbation.torque_noise", self.torque_noise, nonnegative=True)
+        if not isinstance(self.noise_seed, int):
+            raise ConfigError(f"perturbation.noise_seed must be an integer, got {self.noise_seed!r}")
+
+    @property
+    def is_neutral(self) -> bool:
+        return self == PerturbationConfig()
 
 
 EXECUTION_MODES = ("chunk", "ensemble")

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
+from pydrake.math import RigidTransform
+from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
@@ -40,6 +42,7 @@ from biact_drake.config import (
     CameraConfig,
     ConfigError,
     ExecutionConfig,
+    PerturbationConfig,
     RecorderConfig,
     StationConfig,
     load_config,
@@ -93,10 +96,17 @@ class TrialResult:
     # The oracle: RMS of the follower's θ against the demonstration's follower, per joint (rad).
     tracking_rms_rad: list[float] | None = None
     episode: str | None = None  # the recorded trial, with --record
+    # Why the trial could not be run (a Ray worker lost twice, an exception); None when it ran.
+    error: str | None = None
 
     @property
     def total(self) -> bool:
         return all(self.stages.values())
+
+    @classmethod
+    def failed(cls, job: TrialJob, message: str) -> TrialResult:
+        """A trial that could not be run: reported, and left out of the success rates."""
+        return cls(job.index, job.task, job.object_name, job.seed, {}, 0.0, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, error=message)
 
 
 @dc.dataclass
@@ -114,6 +124,8 @@ class EvalSetup:
     time_cap: float | None = None
     # torch threads per worker (None: torch's default).
     threads: int | None = None
+    # Robustness sweeps: what changes in every trial (the default changes nothing).
+    perturbation: PerturbationConfig = dc.field(default_factory=PerturbationConfig)
 
     @property
     def is_replay(self) -> bool:
@@ -278,7 +290,10 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         cap = setup.time_cap or TIME_CAP_FACTOR * task.duration_range[1]
     record = setup.record_dir is not None
 
+    perturbation = setup.perturbation
     pose = task.object_pose(job.object_name, job.seed, config.initial_positions)
+    if any(perturbation.object_offset):
+        pose = RigidTransform(pose.rotation(), pose.translation() + [*perturbation.object_offset, 0.0])
     builder = DiagramBuilder()
     station = builder.AddNamedSystem(
         "station",
@@ -290,6 +305,7 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
             scene_forces=task.scene_forces,
             cameras=cameras if (record or policy.cameras) else None,
             force_filter_cutoff_hz=cutoff,
+            perturbation=perturbation,
             meshcat=meshcat,
         ),
     )
@@ -322,6 +338,8 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         )
     diagram = builder.Build()
     simulator = Simulator(diagram)
+    if perturbation.object_mass_scale != 1.0:
+        scale_object_mass(station, simulator.get_mutable_context(), job.object_name, perturbation.object_mass_scale)
     visualizer = None
     if meshcat is not None:
         from biact_drake.station import VISUALIZER
@@ -403,6 +421,19 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
     )
 
 
+def scale_object_mass(station, root_context, object_name: str, scale: float) -> None:
+    """Multiplies the mass and inertia of every body of the object in ``root_context`` (its
+    centre of mass and shape stay)."""
+    plant = station.GetSubsystemByName("plant")
+    context = plant.GetMyMutableContextFromRoot(root_context)
+    for index in plant.GetBodyIndices(plant.GetModelInstanceByName(object_name)):
+        body = plant.get_body(index)
+        inertia = body.default_spatial_inertia()
+        body.SetSpatialInertiaInBodyFrame(
+            context, SpatialInertia(inertia.get_mass() * scale, inertia.get_com(), inertia.get_unit_inertia())
+        )
+
+
 def _follower_joints(plant):
     from biact_drake.arm import ArmJoints
 
@@ -423,19 +454,23 @@ def _run_job(job: TrialJob) -> TrialResult:
     return run_trial(_WORKER["setup"], job, _WORKER["policy"])
 
 
-def evaluate(setup: EvalSetup, jobs: Sequence[TrialJob], *, workers: int = 1) -> Iterator[TrialResult]:
-    """Runs the trials (in ``workers`` spawned processes when > 1); yields each result as it is done."""
-    if workers <= 1 or len(jobs) <= 1:
-        policy = load_policy(setup)
-        for job in jobs:
-            yield run_trial(setup, job, policy)
-        return
-    if setup.threads is None:
-        setup = dc.replace(setup, threads=1)  # two workers on two cores: one torch thread each
-    with multiprocessing.get_context("spawn").Pool(
-        min(workers, len(jobs)), initializer=_init_worker, initargs=(setup,)
-    ) as pool:
-        yield from pool.imap_unordered(_run_job, jobs)
+def evaluate(
+    setup: EvalSetup, jobs: Sequence[TrialJob], *, workers: int = 1, ray: str | None = None
+) -> Iterator[TrialResult]:
+    """Runs the trials (this process, ``workers`` spawned processes, or Ray tasks, see
+    :mod:`biact_drake.executor`); yields each result as it is done."""
+    from biact_drake.executor import Executor, run_jobs
+
+    if (workers > 1 or ray is not None) and setup.threads is None:
+        setup = dc.replace(setup, threads=1)  # one worker per core: one torch thread each
+    yield from run_jobs(
+        _run_job,
+        jobs,
+        Executor(workers=workers, ray=ray),
+        initializer=_init_worker,
+        initargs=(setup,),
+        failure=TrialResult.failed,
+    )
 
 
 TRIALS_LOG = "trials.jsonl"
@@ -450,6 +485,7 @@ def _signature(setup: EvalSetup) -> dict:
         "execution_config": yaml_dump_typed(setup.execution),
         "cameras": None if setup.cameras is None else yaml_dump_typed(setup.cameras),
         "time_cap": setup.time_cap,
+        "perturbation": yaml_dump_typed(setup.perturbation),
     }
 
 
@@ -459,6 +495,7 @@ def run_evaluation(
     out: str | Path,
     *,
     workers: int = 1,
+    ray: str | None = None,
     resume: bool = False,
     on_result=None,
 ) -> tuple[list[TrialResult], float]:
@@ -480,7 +517,8 @@ def run_evaluation(
                 result = TrialResult(**json.loads(line))
             except (json.JSONDecodeError, TypeError):  # a line cut off by the interruption
                 continue
-            done[result.index] = result
+            if result.error is None:  # a failed trial runs again
+                done[result.index] = result
     else:
         log.write_text(json.dumps({"signature": signature}) + "\n")
     wanted = {job.index for job in jobs}
@@ -490,7 +528,7 @@ def run_evaluation(
             on_result(result, False)
     start = time.perf_counter()
     with log.open("a") as f:
-        for result in evaluate(setup, [job for job in jobs if job.index not in done], workers=workers):
+        for result in evaluate(setup, [job for job in jobs if job.index not in done], workers=workers, ray=ray):
             f.write(json.dumps(dc.asdict(result)) + "\n")
             f.flush()
             results.append(result)
@@ -503,8 +541,10 @@ def summarize_trials(results: Sequence[TrialResult], wall_seconds: float | None 
     """The shape of ``collect``'s summary: trials, success per stage (and ``total``), per object,
     plus the safety figures (held steps, peak current ratio, smallest joint margin)."""
     results = sorted(results, key=lambda r: r.index)
+    failed = [r for r in results if r.error is not None]
+    results = [r for r in results if r.error is None]
     if not results:
-        raise EvaluationError("no trial results to summarize")
+        raise EvaluationError(f"no trial ran ({len(failed)} failed: {failed[0].error if failed else ''})")
     stages = list(get_task(results[0].task).stages) + [TOTAL]
 
     def rates(group):
@@ -525,6 +565,9 @@ def summarize_trials(results: Sequence[TrialResult], wall_seconds: float | None 
         "min_joint_margin_rad": float(min(r.min_joint_margin_rad for r in results)),
         "mean_duration_s": float(np.mean([r.duration_s for r in results])),
         "trial_wall_seconds": float(sum(r.wall_seconds for r in results)),
+        "failed_trials": [
+            {"index": r.index, "object": r.object_name, "seed": r.seed, "error": r.error} for r in failed
+        ],
     }
     tracking = [r.tracking_rms_rad for r in results if r.tracking_rms_rad is not None]
     if tracking:
@@ -654,6 +697,8 @@ def run_meta(setup: EvalSetup, *, label: str | None = None, seed: int | None = N
         "label": label,
         "seed": seed,
         "execution_config": yaml_dump_typed(setup.execution),
+        "perturbation": yaml_dump_typed(setup.perturbation),
+        "communication_delay_s": setup.config.controller.communication_delay,
         "git_revision": git_revision(),
         "drake": getattr(pydrake, "__version__", "unknown"),
         "python": platform.python_version(),
@@ -672,6 +717,7 @@ def check_setup(setup: EvalSetup) -> None:
     """Fails early, with one clear line, on what would only fail inside a worker."""
     setup.config.validate()
     setup.execution.validate()
+    setup.perturbation.validate()
     if setup.cameras is not None:
         setup.cameras.validate()
     if setup.time_cap is not None and not setup.time_cap > 0:

@@ -324,9 +324,8 @@ class ArmObserver(Diagram):
             ),
         )
         # What every reader sees: the estimates of the last update, held as state (see the docstring).
-        hold = builder.AddNamedSystem(
-            "estimates_hold", sample_and_hold(4 * n, h, _stack(theta0, zeros, zeros, dob0), counted=True)
-        )
+        self.initial_estimates = _stack(theta0, zeros, zeros, dob0)
+        hold = builder.AddNamedSystem("estimates_hold", sample_and_hold(4 * n, h, self.initial_estimates, counted=True))
         builder.Connect(force.get_output_port(), hold.get_input_port())
         builder.Connect(encoder_counts.get_output_port(), rounding.get_input_port())
         builder.Connect(encoder_counts.get_output_port(), encoder.get_input_port(0))

@@ -32,7 +32,8 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort, System
-from pydrake.systems.primitives import Adder, MatrixGain
+from pydrake.systems.primitives import Adder, MatrixGain, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from biact_drake.arm import ArmJoints
 from biact_drake.bilateral import BilateralController
@@ -42,6 +43,7 @@ from biact_drake.config import (
     CameraConfig,
     ControllerConfig,
     ExecutionConfig,
+    PerturbationConfig,
     RecorderConfig,
     StationConfig,
 )
@@ -219,6 +221,7 @@ def MakeAutonomousStation(
     cameras: CameraConfig | None = None,
     force_filter_cutoff_hz: float = RecorderConfig.force_filter_cutoff_hz,
     force_channel: bool | None = None,
+    perturbation: PerturbationConfig | None = None,
     meshcat: Meshcat | None = None,
 ) -> Diagram:
     """Builds the autonomous diagram (named "autonomous_station"): a policy replaces the leader.
@@ -242,6 +245,11 @@ def MakeAutonomousStation(
     follows), ``current`` (5, A), ``follower_contact_torque``, ``plant_state``, ``actuation``;
     with a policy ``policy_counts`` (:data:`biact_drake.policy.system.COUNTERS`); with
     ``cameras`` the two images.
+
+    ``perturbation`` (robustness sweeps) changes the rendering scene's lights and the cameras'
+    poses, and adds Gaussian noise (a seeded C++ sequence, one sample per policy step) to the τ̂
+    the policy reads; the object's offset and mass are the scene's and the trial's business
+    (:mod:`biact_drake.evaluate`).
     """
     from biact_drake.policy.system import BiActPolicySystem, MakeCommandHold, command_limits
 
@@ -277,7 +285,10 @@ def MakeAutonomousStation(
                 control_period=config.control_period,
             )
         )
-        builder.Connect(filtered, system.follower_state_input)
+        policy_state = filtered
+        if perturbation is not None and perturbation.torque_noise > 0:
+            policy_state = _AddTorqueNoise(builder, filtered, perturbation, 1.0 / execution.rate_hz)
+        builder.Connect(policy_state, system.follower_state_input)
         if execution.hold == "foh":
             hold = builder.AddNamedSystem("command_hold", MakeCommandHold(initial_command, config.control_period))
             builder.Connect(system.command_step_output, hold.get_input_port())
@@ -293,7 +304,9 @@ def MakeAutonomousStation(
     builder.ExportOutput(observer.disturbance_outputs[FOLLOWER], "follower_disturbance")
     builder.ExportOutput(controller.current_output, "current")
     builder.ExportOutput(motors.actuation_output, "actuation")
-    images = _ExportSceneOutputs(builder, config, scene, plant, scene_graph, arms[FOLLOWER], cameras, meshcat)
+    images = _ExportSceneOutputs(
+        builder, config, scene, plant, scene_graph, arms[FOLLOWER], cameras, meshcat, perturbation
+    )
     if policy is not None:
         for camera, port in system.image_inputs.items():
             if camera not in images:
@@ -313,6 +326,7 @@ def _AddControlLoop(
     *,
     autonomous: bool = False,
 ):
+    initial_command = np.concatenate([config.initial_positions, np.zeros(2 * NUM_JOINTS)])
     """Observer, controller and motors of the station's arms (in ARM_ROLES order), wired in a loop.
 
     Every arm of ``arms`` is observed and driven: both against each other in teleoperation, the
@@ -338,7 +352,15 @@ def _AddControlLoop(
     )
     controller = builder.AddNamedSystem(
         "controller",
-        BilateralController(gains, config.nominal, autonomous=autonomous),
+        BilateralController(
+            gains,
+            config.nominal,
+            autonomous=autonomous,
+            period=period,
+            initial_input=np.concatenate([observer.initial_estimates, initial_command])
+            if autonomous
+            else observer.initial_estimates,
+        ),
     )
     builder.Connect(plant.get_state_output_port(), observer.plant_state_input)
     builder.Connect(controller.current_output, observer.current_input)
@@ -371,7 +393,24 @@ def _ConnectAppliedForces(builder: DiagramBuilder, plant: MultibodyPlant, forces
     builder.Connect(applied.get_output_port(), plant.get_applied_generalized_force_input_port())
 
 
-def _ExportSceneOutputs(builder, config, scene, plant, scene_graph, follower: ArmJoints, cameras, meshcat) -> dict:
+def _AddTorqueNoise(builder: DiagramBuilder, state: OutputPort, perturbation, period: float) -> OutputPort:
+    """``state`` (15) with zero-mean Gaussian noise of ``perturbation.torque_noise`` N·m on its τ
+    part, a fresh sample every ``period`` (drawn up front from ``noise_seed``, played in C++)."""
+    horizon = 600.0  # s: longer than any trial; held constant after
+    times = np.arange(0.0, horizon, period)
+    rng = np.random.default_rng(perturbation.noise_seed)
+    samples = np.zeros((ARM_STATE_SIZE, len(times)))
+    samples[2 * NUM_JOINTS :] = rng.normal(0.0, perturbation.torque_noise, (NUM_JOINTS, len(times)))
+    noise = builder.AddNamedSystem("torque_noise", TrajectorySource(PiecewisePolynomial.ZeroOrderHold(times, samples)))
+    noisy = builder.AddNamedSystem("noisy_follower_state", Adder(2, ARM_STATE_SIZE))
+    builder.Connect(state, noisy.get_input_port(0))
+    builder.Connect(noise.get_output_port(), noisy.get_input_port(1))
+    return noisy.get_output_port()
+
+
+def _ExportSceneOutputs(
+    builder, config, scene, plant, scene_graph, follower: ArmJoints, cameras, meshcat, perturbation=None
+) -> dict:
     """Exports ``follower_contact_torque`` and ``plant_state``, the cameras' images (returned by
     camera name) and adds the Meshcat visualizer; shared by both stations."""
     # The simulator's contact torque on the follower, motor side (ground truth for tests and logs).
@@ -387,7 +426,7 @@ def _ExportSceneOutputs(builder, config, scene, plant, scene_graph, follower: Ar
     if cameras is not None:
         from biact_drake.cameras import AddCameras  # cameras.py builds on this module
 
-        images = AddCameras(builder, config, scene, plant, cameras)
+        images = AddCameras(builder, config, scene, plant, cameras, perturbation)
         for name, port in images.items():
             builder.ExportOutput(port, f"{name}_image")
     if meshcat is not None:

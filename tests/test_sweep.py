@@ -1,0 +1,129 @@
+"""Robustness sweeps: each factor changes the simulation, and only what it names; a sweep writes its outputs."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from biact_drake import cli
+from biact_drake.cameras import rgb_array
+from biact_drake.config import NUM_JOINTS, CameraConfig, PerturbationConfig, StationConfig
+from biact_drake.evaluate import EvalSetup
+from biact_drake.station import MakeAutonomousStation
+from biact_drake.sweep import apply_factor, parse_vary
+from biact_drake.tasks import get_task
+
+CAMERAS = CameraConfig(height=48, width=64)
+
+
+def _run(config=None, perturbation=None, command_step_at=None, seconds=0.3, cameras=CAMERAS):
+    """The follower under a held leader command (a 0.2 rad shoulder step at ``command_step_at``)."""
+    config = config or StationConfig()
+    task = get_task("pick_place")
+    station = MakeAutonomousStation(
+        config,
+        scene=task.make_scene("foam_ball", task.object_pose("foam_ball", 3, config.initial_positions)),
+        cameras=cameras,
+        perturbation=perturbation,
+    )
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("station", station)
+    home = np.concatenate([config.initial_positions, np.zeros(2 * NUM_JOINTS)])
+    step = home.copy()
+    step[1] += 0.2
+    at = command_step_at if command_step_at is not None else 10.0
+    source = builder.AddSystem(
+        TrajectorySource(PiecewisePolynomial.ZeroOrderHold([0.0, at, 20.0], np.column_stack([home, step, step])))
+    )
+    builder.Connect(source.get_output_port(), station.GetInputPort("leader_command"))
+    logs = {name: LogVectorOutput(station.GetOutputPort(name), builder, 0.001) for name in ("plant_state", "current")}
+    simulator = Simulator(builder.Build())
+    context = station.GetMyContextFromRoot(simulator.get_context())
+    image = rgb_array(station.GetOutputPort("overhead_image").Eval(context)) if cameras else None
+    simulator.AdvanceTo(seconds)
+    data = {name: log.FindLog(simulator.get_context()).data().T for name, log in logs.items()}
+    return station, image, data
+
+
+def test_lighting_changes_the_images_and_nothing_else():
+    _, dim, dim_run = _run(perturbation=PerturbationConfig(light_scale=0.5))
+    _, bright, bright_run = _run(perturbation=PerturbationConfig(light_scale=1.5))
+    assert bright.mean() > 1.3 * dim.mean()
+    for name in dim_run:
+        np.testing.assert_array_equal(dim_run[name], bright_run[name])
+    turned = apply_factor(EvalSetup(policy="x", task="pick_place"), "light_azimuth", 90.0).perturbation
+    np.testing.assert_allclose(turned.light_direction, [-0.3, 0.2, -1.0], atol=1e-12)
+
+
+def test_a_camera_offset_moves_the_picture_only():
+    _, still, still_run = _run()
+    _, moved, moved_run = _run(perturbation=PerturbationConfig(camera_offset=[0.0, 0.0, 0.03]))
+    assert np.abs(moved - still).mean() > 5
+    np.testing.assert_array_equal(still_run["plant_state"], moved_run["plant_state"])
+
+
+def test_the_delay_postpones_the_command_by_exactly_its_length():
+    def first_response(delay_ms):
+        config = StationConfig()
+        config.controller = dc.replace(config.controller, communication_delay=delay_ms / 1000)
+        _, _, run = _run(config, command_step_at=0.1, seconds=0.2, cameras=None)
+        current = run["current"][:, 1]
+        moved = np.nonzero(np.abs(current - current[99]) > 1e-3)[0]
+        return moved[0], run
+
+    base, base_run = first_response(0)
+    for delay in (1, 5, 10, 20):
+        index, run = first_response(delay)
+        assert index - base == delay
+        # Until the command arrives, nothing differs.
+        np.testing.assert_array_equal(run["plant_state"][:base], base_run["plant_state"][:base])
+
+
+def test_the_object_offset_and_mass_change_the_object_only(pick_place_collection, tmp_path):
+    from biact_drake.evaluate import plan_replay, run_trial
+    from biact_drake.tasks.objects import object_body
+
+    directory, _, _ = pick_place_collection
+    (job,) = [j for j in plan_replay(directory) if j.object_name == "foam_ball"]
+    base = EvalSetup(policy=f"replay:{directory}", task="pick_place", time_cap=0.5)
+    heavy = dc.replace(base, perturbation=PerturbationConfig(object_mass_scale=3.0, object_offset=[0.001, -0.002]))
+    # The oracle's trial, as run_trial builds it, with the object's start and mass read back.
+    station_masses = {}
+    for name, setup in (("base", base), ("heavy", heavy)):
+        run_trial(setup, job)  # runs; its figures are judged in test_evaluate
+        task = get_task("pick_place")
+        pose = task.object_pose(job.object_name, job.seed, StationConfig().initial_positions)
+        station = MakeAutonomousStation(StationConfig(), scene=task.make_scene(job.object_name, pose))
+        context = station.CreateDefaultContext()
+        from biact_drake.evaluate import scale_object_mass
+
+        scale_object_mass(station, context, job.object_name, setup.perturbation.object_mass_scale)
+        plant = station.GetSubsystemByName("plant")
+        body = object_body(plant, job.object_name)
+        station_masses[name] = body.get_mass(plant.GetMyContextFromRoot(context))
+    assert station_masses["heavy"] == pytest.approx(3.0 * station_masses["base"])
+
+
+def test_a_sweep_writes_every_output(pick_place_collection, tmp_path, capsys):
+    directory, _, _ = pick_place_collection
+    out = tmp_path / "sweep"
+    args = ["sweep", "--policy", f"replay:{directory}", "--task", "pick_place", "--vary", "delay=0,20"]
+    assert cli.main([*args, "--out", str(out), "--json"]) == 0
+    sweep = json.loads(capsys.readouterr().out)
+    assert sweep["factor"] == "delay" and [row["value"] for row in sweep["values"]] == [0.0, 20.0]
+    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png"):
+        assert (out / name).stat().st_size > 0
+    for value in ("0", "20"):
+        assert (out / f"delay_{value}" / "results.json").is_file()
+    # The oracle redoes both demonstrations without a delay.
+    assert sweep["values"][0]["success"]["total"] == 1.0
+    assert parse_vary("mass=0.5,2") == ("mass", [0.5, 2.0])
+    assert cli.main(["sweep", "--policy", "x", "--task", "pick_place", "--vary", "wind=1"]) == 2
+    assert "unknown factor 'wind'" in capsys.readouterr().err

@@ -704,9 +704,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_policy_commands(subparsers, bench_sub) -> None:
-    from biact_drake.policy.cli import add_bench_policy_parser, add_train_parser  # imports no torch
+    from biact_drake.policy.cli import add_bench_policy_parser, add_export_parser, add_train_parser  # no torch
 
     add_train_parser(subparsers)
+    add_export_parser(subparsers)
     add_bench_policy_parser(bench_sub)
 
 

@@ -231,3 +231,14 @@ def test_the_ensembler_peeks_the_next_step_without_consuming_it():
     assert ensembler.step() == pytest.approx([1.0])
     assert ensembler.peek(0) == pytest.approx([2.0])
     assert ensembler.peek(2) is None
+
+
+def test_a_command_just_past_a_joint_limit_is_clamped_to_it_not_held():
+    def open_past_the_stop(chunk, calls):
+        chunk[:, NUM_JOINTS - 1] = 2.78  # the gripper's stop is 2.75 rad (27.5 mm)
+        return chunk
+
+    station = _station(ScriptedPolicy(corrupt=open_past_the_stop), ExecutionConfig(mode="chunk"))
+    context, logs = _run(station, 0.3, "leader_command")
+    assert station.GetSubsystemByName("policy").counts(context)["held_steps"] == 0
+    assert logs["leader_command"][:, NUM_JOINTS - 1].max() == pytest.approx(2.75)

@@ -119,3 +119,14 @@ def load_checkpoint(
         training=payload.get("training"),
         data=payload.get("data"),
     )
+
+
+def export_policy(source: str | Path, destination: str | Path, *, note: str | None = None) -> Path:
+    """Writes a checkpoint for shipping: weights, config, normalisation statistics, training data
+    and provenance (git revision, step, and ``note``), without the optimiser or training state."""
+    checkpoint = load_checkpoint(source)
+    data = dict(checkpoint.data or {})
+    data["exported_from"] = {"file": Path(source).name, "step": checkpoint.step, "note": note or ""}
+    shipped = dc.replace(checkpoint, optimizer=None, training=None, data=data)
+    Path(destination).parent.mkdir(parents=True, exist_ok=True)
+    return save_checkpoint(destination, shipped)

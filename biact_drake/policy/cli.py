@@ -60,6 +60,28 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_export_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "export-policy",
+        help="write a checkpoint for shipping (weights, config, statistics, provenance; no optimiser state)",
+    )
+    parser.add_argument("source", help="a training checkpoint (last.pt, best.pt)")
+    parser.add_argument("destination", help="the exported .pt")
+    parser.add_argument("--note", default=None, help="provenance text stored in the checkpoint")
+    parser.set_defaults(func=run_export)
+    return parser
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from biact_drake.policy.checkpoint import export_policy
+
+    path = export_policy(args.source, args.destination, note=args.note)
+    print(f"wrote {path} ({Path(path).stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
 def add_bench_policy_parser(bench_subparsers) -> argparse.ArgumentParser:
     parser = bench_subparsers.add_parser(
         "policy",

@@ -20,6 +20,7 @@ counters), so a context can be cloned, reset and reused for the next trial.
 
 from __future__ import annotations
 
+import dataclasses as dc
 import logging
 from collections.abc import Sequence
 
@@ -47,14 +48,27 @@ class PolicyError(RuntimeError):
     """The policy failed (raised, or returned a chunk of the wrong shape) during a simulation."""
 
 
+@dc.dataclass(frozen=True)
+class CommandLimits:
+    """Bounds of a leader command [θ, ω, τ] (15 each).
+
+    A command outside [lower, upper] (the joints' position limits widened by ``position_margin``,
+    their velocity limits plus ``velocity_margin``, the controller's torque limit K_tn · I_max) is
+    unsafe and held; a safe one has its θ clamped to the joint limits themselves
+    [joint_lower, joint_upper], so no angle beyond a joint's range ever reaches the controller
+    (a policy that asks for a gripper open 0.5 mm past its stop gets the stop).
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    joint_lower: np.ndarray
+    joint_upper: np.ndarray
+
+
 def command_limits(
     plant: MultibodyPlant, arm: ArmJoints, nominal: NominalModelConfig, execution: ExecutionConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) bounds of a safe leader command [θ, ω, τ] (15 each) for ``arm``.
-
-    θ: the joints' position limits (motor side) widened by ``position_margin``; ω: their velocity
-    limits plus ``velocity_margin``; τ: the controller's torque limit K_tn · I_max.
-    """
+) -> CommandLimits:
+    """The :class:`CommandLimits` of ``arm`` in ``plant``."""
     joints = [plant.GetJointByName(name, arm.instance) for name in MODEL_JOINTS]
     position_low = np.array([j.position_lower_limits()[0] for j in joints]) / TRANSMISSION
     position_high = np.array([j.position_upper_limits()[0] for j in joints]) / TRANSMISSION
@@ -62,7 +76,7 @@ def command_limits(
     torque = np.full(NUM_JOINTS, nominal.torque_constant * nominal.current_limit)
     lower = np.concatenate([position_low - execution.position_margin, -velocity - execution.velocity_margin, -torque])
     upper = np.concatenate([position_high + execution.position_margin, velocity + execution.velocity_margin, torque])
-    return lower, upper
+    return CommandLimits(lower, upper, position_low, position_high)
 
 
 class BiActPolicySystem(LeafSystem):
@@ -100,7 +114,7 @@ class BiActPolicySystem(LeafSystem):
         execution: ExecutionConfig,
         *,
         initial_command: np.ndarray,
-        limits: tuple[np.ndarray, np.ndarray],
+        limits: CommandLimits,
         control_period: float,
         cameras: Sequence[str] | None = None,
         name: str = "policy",
@@ -124,7 +138,7 @@ class BiActPolicySystem(LeafSystem):
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError(f"the policy period {self.period} s must be a whole multiple of the control period")
         self.control_steps = round(ratio)
-        self.lower, self.upper = (np.asarray(b, dtype=float) for b in limits)
+        self.limits = limits
         initial_command = np.asarray(initial_command, dtype=float)
         if not self._safe(initial_command):
             raise ValueError("the initial command is outside the command limits")
@@ -167,7 +181,10 @@ class BiActPolicySystem(LeafSystem):
     # --- the 100 Hz update -----------------------------------------------------------------------
 
     def _safe(self, command: np.ndarray) -> bool:
-        return bool(np.all(np.isfinite(command)) and np.all(command >= self.lower) and np.all(command <= self.upper))
+        limits = self.limits
+        return bool(
+            np.all(np.isfinite(command)) and np.all(command >= limits.lower) and np.all(command <= limits.upper)
+        )
 
     def _query(self, context, step: int) -> np.ndarray:
         images = {camera: rgb_array(port.Eval(context)) for camera, port in self.image_inputs.items()}
@@ -231,7 +248,10 @@ class BiActPolicySystem(LeafSystem):
 
         # With the first-order hold the command is where the ramp arrives at the next update.
         target = self._as_command(following if self.execution.hold == "foh" else now)
-        if target is None or not self._safe(target):
+        target = None if target is None else np.array(target, dtype=float)  # a copy: it may be clamped
+        if target is not None and self._safe(target):
+            target[:NUM_JOINTS] = np.clip(target[:NUM_JOINTS], self.limits.joint_lower, self.limits.joint_upper)
+        else:
             if not counters[_WARNED]:
                 _log.warning(
                     "policy %s: an unsafe command at t = %.3f s (non-finite or beyond the limits) was replaced by "

@@ -104,21 +104,15 @@ class BilateralController(Diagram):
 
         builder = DiagramBuilder()
         saturation = builder.AddNamedSystem("current_limit", Saturation(-limit, limit))
-        if autonomous:
-            inputs = builder.AddNamedSystem("inputs", Multiplexer([ESTIMATE_SIZE, ARM_STATE_SIZE]))
-            builder.ExportInput(inputs.get_input_port(0), "estimates")
-            builder.ExportInput(inputs.get_input_port(1), "leader_command")
-            stacked = inputs.get_output_port()
-        else:
-            stacked = None
         if delay_steps == 0:
             law_gain = builder.AddNamedSystem("law", MatrixGain(matrix))
-            laws = [law_gain]
+            builder.Connect(law_gain.get_output_port(), saturation.get_input_port())
+            law_inputs = [law_gain.get_input_port()]
         else:
             # Each driven arm's own estimates act now, its partner's delay_steps control periods late.
             # The delay line holds the input's change since the start (it starts empty, at zero), so
             # for its first steps the partner is seen where it started.
-            own = _own_columns(matrix, num_driven, autonomous)
+            own = _own_columns(matrix, num_driven)
             cross = np.where(own, 0.0, matrix)
             law_gain = builder.AddNamedSystem("law", MatrixGain(np.where(own, matrix, 0.0)))
             change = builder.AddNamedSystem("change_since_start", _affine_gain(np.eye(input_size), -initial_input))
@@ -131,21 +125,22 @@ class BilateralController(Diagram):
             )
             delay = builder.AddNamedSystem("communication_delay", line)
             partner = builder.AddNamedSystem("partner_law", _affine_gain(cross, cross @ initial_input))
+            total = builder.AddNamedSystem("law_sum", Adder(2, n))
             builder.Connect(change.get_output_port(), delay.get_input_port())
             builder.Connect(delay.get_output_port(), partner.get_input_port())
-            laws = [law_gain, partner]
-        adder = builder.AddNamedSystem("law_sum", Adder(len(laws), n)) if len(laws) > 1 else None
-        for k, gain in enumerate(laws):
-            builder.Connect(gain.get_output_port(), adder.get_input_port(k) if adder else saturation.get_input_port())
-        if adder is not None:
-            builder.Connect(adder.get_output_port(), saturation.get_input_port())
-        targets = [law_gain.get_input_port()] + ([change.get_input_port()] if delay_steps else [])
+            builder.Connect(law_gain.get_output_port(), total.get_input_port(0))
+            builder.Connect(partner.get_output_port(), total.get_input_port(1))
+            builder.Connect(total.get_output_port(), saturation.get_input_port())
+            law_inputs = [law_gain.get_input_port(), change.get_input_port()]
         if autonomous:
-            for port in targets:
-                builder.Connect(stacked, port)
+            inputs = builder.AddNamedSystem("inputs", Multiplexer([ESTIMATE_SIZE, ARM_STATE_SIZE]))
+            builder.ExportInput(inputs.get_input_port(0), "estimates")
+            builder.ExportInput(inputs.get_input_port(1), "leader_command")
+            for port in law_inputs:
+                builder.Connect(inputs.get_output_port(), port)
         else:
-            builder.ExportInput(targets[0], "estimates")
-            for port in targets[1:]:
+            builder.ExportInput(law_inputs[0], "estimates")
+            for port in law_inputs[1:]:
                 builder.ConnectInput("estimates", port)
         builder.ExportOutput(saturation.get_output_port(), "current")
         builder.BuildInto(self)
@@ -154,7 +149,7 @@ class BilateralController(Diagram):
         self.current_output = self.GetOutputPort("current")
 
 
-def _own_columns(matrix: np.ndarray, num_driven: int, autonomous: bool) -> np.ndarray:
+def _own_columns(matrix: np.ndarray, num_driven: int) -> np.ndarray:
     """Boolean mask of ``matrix`` (rows: driven arms' currents, columns: the law's input): True where
     a row reads its own arm's estimates, False where it reads its partner's state."""
     own = np.zeros(matrix.shape, dtype=bool)

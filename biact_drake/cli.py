@@ -165,10 +165,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from biact_drake.episodes import read_episode
     from biact_drake.replay import describe, replay_in_meshcat, write_camera_video
 
-    episode = read_episode(args.episode, images=args.mp4 is not None)
+    episode = read_episode(args.episode, images=args.mp4 is not None or args.frames is not None)
     summary = describe(episode)
     if args.mp4:
         summary["mp4"] = str(write_camera_video(episode, args.mp4))
+    if args.frames:
+        from biact_drake.replay import write_frame_strip
+
+        summary["frames"] = str(write_frame_strip(episode, args.frames))
     meshcat = _open_meshcat(args)
     if meshcat is not None:
         replay_in_meshcat(episode, meshcat)
@@ -180,7 +184,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"{args.episode}: task {summary['task']}, object {summary['object']}, {summary['steps']} steps "
             f"({summary['seconds']:.2f} s at {summary['record_rate_hz']:g} Hz)"
         )
-        for key in ("mp4", "html"):
+        for key in ("mp4", "html", "frames"):
             if key in summary:
                 print(f"  {key} saved to {summary[key]}")
     _wait_for_meshcat(args)
@@ -549,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay = subparsers.add_parser("replay", help="replay an episode: Meshcat animation and/or camera video")
     replay.add_argument("episode", type=Path)
     replay.add_argument("--mp4", type=Path, default=None, help="write both camera streams side by side here")
+    replay.add_argument("--frames", type=Path, default=None, help="write six overhead frames side by side (PNG)")
     replay.add_argument("--meshcat", action="store_true", help="show the motion in Meshcat (prints the URL)")
     replay.add_argument("--html", type=Path, default=None, help="save a self-contained Meshcat replay here")
     replay.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")

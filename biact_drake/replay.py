@@ -121,3 +121,25 @@ def describe(episode: Episode) -> dict:
         "plant_positions": episode.plant_positions is not None,
         **{k: v for k, v in episode.attrs.items() if k.startswith("success_")},
     }
+
+
+def write_frame_strip(
+    episode: Episode, path: str | Path, *, count: int = 6, camera: str = "overhead", scale: int = 2
+) -> Path:
+    """Writes ``count`` evenly spaced frames of one camera side by side as a PNG (a small picture of
+    what happened, e.g. for a report), each upscaled ``scale`` times and stamped with its time."""
+    path = Path(path)
+    if camera not in episode.images:
+        raise ValueError(f"the episode has no {camera!r} images (read it with images=True)")
+    frames = episode.images[camera]
+    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    picks = np.linspace(0, len(frames) - 1, count).round().astype(int)
+    tiles = []
+    for k in picks:
+        tile = cv2.resize(frames[k], None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        tile = cv2.cvtColor(tile, cv2.COLOR_RGB2BGR)
+        cv2.putText(tile, f"{k / rate:.1f} s", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(tile)
+    if not cv2.imwrite(str(path), np.concatenate(tiles, axis=1)):
+        raise OSError(f"OpenCV cannot write {path}")
+    return path

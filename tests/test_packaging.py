@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import zipfile
@@ -75,3 +76,78 @@ def test_wheel_ships_the_models_and_they_load_from_another_directory(tmp_path):
         check=True,
     )
     assert Path(result.stdout.strip()) == target / "biact_drake" / "models"
+
+
+SHIPPED = sorted((ROOT / "models" / "policies").glob("*.pt"))
+
+
+def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(tmp_path):
+    """Each shipped checkpoint loads with ActPolicy.load from an installed wheel and drives a short
+    trial without a held step; the README's first command (its `biact-drake run`) works there."""
+    assert {p.name for p in SHIPPED} == {"pick_place_bi_act.pt", "pick_place_no_force.pt", "drawer_bi_act.pt"}
+    for path in SHIPPED:
+        assert path.stat().st_size <= 20e6, path
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(ROOT),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("biact_drake-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    assert all(f"biact_drake/models/policies/{p.name}" in names for p in SHIPPED)
+    target = tmp_path / "site"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+        check=True,
+        capture_output=True,
+    )
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1", "HOME": str(tmp_path)}
+    probe = (
+        "import json\n"
+        "from biact_drake import evaluate as ev\n"
+        "from biact_drake.policy.inference import ActPolicy\n"
+        "for task, variant in (('pick_place', 'bi_act'), ('pick_place', 'no_force'), ('drawer', 'bi_act')):\n"
+        "    path = ev.shipped_policy(task, variant)\n"
+        "    policy = ActPolicy.load(path)\n"
+        "    assert policy.config.use_force == (variant == 'bi_act'), path\n"
+        "    setup = ev.EvalSetup(policy=str(path), task=task, time_cap=1.0)\n"
+        "    (job,) = ev.plan_trials(task, [policy.training_data['objects'][0]], 1)\n"
+        "    result = ev.run_trial(setup, job, policy)\n"
+        "    print(json.dumps({'path': str(path), 'held': result.held_steps}))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], cwd=elsewhere, env=env, capture_output=True, text=True, check=False, timeout=600
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    lines = [json.loads(line) for line in result.stdout.splitlines() if line.startswith("{")]
+    assert len(lines) == 3 and all(line["held"] == 0 for line in lines), lines
+    assert all(str(target) in line["path"] for line in lines)
+
+    # The README's main job, as written there (its `biact-drake run ...` part), from the wheel.
+    readme = (ROOT / "README.md").read_text()
+    command = readme.split("```bash\n", 1)[1].split("\n", 1)[0].split("&& .venv/bin/")[-1].split()
+    assert command[0] == "biact-drake" and command[1] == "run", command
+    run = subprocess.run(
+        [sys.executable, "-m", "biact_drake.cli", *command[1:]],
+        cwd=elsewhere,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "Meshcat: http" in run.stdout and "canele" in run.stdout and "pick" in run.stdout

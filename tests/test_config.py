@@ -43,3 +43,17 @@ def test_errors_are_raised_when_the_station_is_built():
 def test_non_sap_solver_is_refused():
     with pytest.raises(ConfigError, match="coupler constraint"):
         load_station_config(data="discrete_contact_approximation: tamsi\n")
+
+
+def test_a_script_starts_from_import_biact_drake():
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, biact_drake as bd\n"
+        "assert 'torch' not in sys.modules\n"
+        "for name in bd.__all__:\n"
+        "    assert getattr(bd, name) is not None, name\n"
+        "assert bd.MakeAutonomousStation and bd.ActPolicy.load and bd.StationConfig().time_step == 0.001\n"
+    )
+    subprocess.run([sys.executable, "-c", probe], check=True)

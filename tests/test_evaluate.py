@@ -112,7 +112,7 @@ def test_eval_writes_every_output_and_the_same_seed_gives_the_same_result(checkp
     ("args", "message"),
     [
         (["--objects", "teapot"], "unknown objects ['teapot']"),
-        (["--trials", "0"], "--trials must be >= 1"),
+        (["--trials", "0"], "--trials must be > 0"),
         (["--task", "drawer"], "trained on the task 'pick_place', not 'drawer'"),
     ],
 )

@@ -418,9 +418,10 @@ class ExecutionConfig(_Validated):
     # Safety: a command beyond the joint limits by more than this (rad, motor side), faster than
     # the joints' velocity limit by more than velocity_margin (rad/s), or with a torque beyond the
     # controller's own limit (K_tn · I_max) is never sent: the last safe command is held instead.
-    # A safe command's angles are clamped to the joint limits themselves (a network's 1 mrad
-    # overshoot of a fully open gripper is the stop, not a reason to freeze the arm).
-    position_margin: float = 0.1
+    # A safe command's angles are clamped to the joint limits themselves: a network that asks
+    # for the gripper 0.1 rad past its fully open stop (it does, having seen 2.75 rad commanded
+    # in every softball demonstration) gets the stop, rather than a frozen arm.
+    position_margin: float = 0.25
     velocity_margin: float = 0.5
 
     def validate(self):

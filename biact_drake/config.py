@@ -415,14 +415,16 @@ class ExecutionConfig(_Validated):
     hold: str = "foh"
     # Policy steps per second: the rate the demonstrations were recorded at.
     rate_hz: float = 100.0
-    # Safety: a command beyond the joint limits by more than this (rad, motor side), faster than
-    # the joints' velocity limit by more than velocity_margin (rad/s), or with a torque beyond the
-    # controller's own limit (K_tn · I_max) is never sent: the last safe command is held instead.
-    # A safe command's angles are clamped to the joint limits themselves: a network that asks
-    # for the gripper 0.1 rad past its fully open stop (it does, having seen 2.75 rad commanded
-    # in every softball demonstration) gets the stop, rather than a frozen arm.
+    # Safety: a command beyond the joint limits by more than position_margin (rad, motor side),
+    # faster than the joints' velocity limit by more than velocity_margin (rad/s), stronger than
+    # the controller's torque limit (K_tn · I_max) by more than torque_margin (N·m), or not finite,
+    # is never sent: the last safe command is held instead. A safe command is clamped to the
+    # limits themselves, so nothing beyond a limit reaches the controller (a network's request for
+    # the gripper 0.1 rad past its open stop is the stop, not a frozen arm; the demonstrations'
+    # own operator closed the drawer task's gripper at up to 12 rad/s, the motor's limit is 4.8).
     position_margin: float = 0.25
-    velocity_margin: float = 0.5
+    velocity_margin: float = 10.0
+    torque_margin: float = 1.0
 
     def validate(self):
         if self.mode not in EXECUTION_MODES:
@@ -435,6 +437,7 @@ class ExecutionConfig(_Validated):
         _scalar("execution.rate_hz", self.rate_hz, positive=True)
         _scalar("execution.position_margin", self.position_margin, nonnegative=True)
         _scalar("execution.velocity_margin", self.velocity_margin, nonnegative=True)
+        _scalar("execution.torque_margin", self.torque_margin, nonnegative=True)
 
 
 def load_config(

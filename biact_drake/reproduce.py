@@ -127,7 +127,8 @@ def _policy_config_file(plan: ReproducePlan, task: str, variant: str, seed: int)
         config.steps = plan.steps
     config.validate()
     text = yaml_dump_typed(config)
-    if path.exists() and path.read_text() != text:
+    # Compared as configs, not as text: a field added since with its default changes nothing.
+    if path.exists() and load_policy_config(path) != config:
         raise UserError(f"{path} differs from this plan's config for that run: use another --out, or delete the run")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)

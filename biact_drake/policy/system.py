@@ -53,16 +53,18 @@ class CommandLimits:
     """Bounds of a leader command [θ, ω, τ] (15 each).
 
     A command outside [lower, upper] (the joints' position limits widened by ``position_margin``,
-    their velocity limits plus ``velocity_margin``, the controller's torque limit K_tn · I_max) is
-    unsafe and held; a safe one has its θ clamped to the joint limits themselves
-    [joint_lower, joint_upper], so no angle beyond a joint's range ever reaches the controller
-    (a policy that asks for a gripper open 0.5 mm past its stop gets the stop).
+    their velocity limits plus ``velocity_margin``, the controller's torque limit plus
+    ``torque_margin``), or not finite, is unsafe and held. A safe one is clamped to
+    [clamp_lower, clamp_upper] (the joints' ranges, their velocity limits, the torque limit), so
+    nothing beyond a limit ever reaches the controller: a policy that asks for the gripper 0.1 rad
+    past its open stop gets the stop, and a demonstration whose operator closed the gripper faster
+    than the motor can (the drawer's, 12 rad/s against 4.8) is replayed at the motor's speed.
     """
 
     lower: np.ndarray
     upper: np.ndarray
-    joint_lower: np.ndarray
-    joint_upper: np.ndarray
+    clamp_lower: np.ndarray
+    clamp_upper: np.ndarray
 
 
 def command_limits(
@@ -74,9 +76,10 @@ def command_limits(
     position_high = np.array([j.position_upper_limits()[0] for j in joints]) / TRANSMISSION
     velocity = np.array([j.velocity_upper_limits()[0] for j in joints]) / TRANSMISSION
     torque = np.full(NUM_JOINTS, nominal.torque_constant * nominal.current_limit)
-    lower = np.concatenate([position_low - execution.position_margin, -velocity - execution.velocity_margin, -torque])
-    upper = np.concatenate([position_high + execution.position_margin, velocity + execution.velocity_margin, torque])
-    return CommandLimits(lower, upper, position_low, position_high)
+    clamp_lower = np.concatenate([position_low, -velocity, -torque])
+    clamp_upper = np.concatenate([position_high, velocity, torque])
+    margin = np.repeat([execution.position_margin, execution.velocity_margin, execution.torque_margin], NUM_JOINTS)
+    return CommandLimits(clamp_lower - margin, clamp_upper + margin, clamp_lower, clamp_upper)
 
 
 class BiActPolicySystem(LeafSystem):
@@ -250,7 +253,7 @@ class BiActPolicySystem(LeafSystem):
         target = self._as_command(following if self.execution.hold == "foh" else now)
         target = None if target is None else np.array(target, dtype=float)  # a copy: it may be clamped
         if target is not None and self._safe(target):
-            target[:NUM_JOINTS] = np.clip(target[:NUM_JOINTS], self.limits.joint_lower, self.limits.joint_upper)
+            target = np.clip(target, self.limits.clamp_lower, self.limits.clamp_upper)
         else:
             if not counters[_WARNED]:
                 _log.warning(

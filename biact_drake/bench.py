@@ -158,6 +158,7 @@ def bench_autonomous(
     task, name = get_task("pick_place"), "softball"
     plan = task.make_plan(name, 0, np.asarray(config.initial_positions))
     scene = task.make_scene(name, plan.object_pose)
+    label = "the cpu config, random weights" if policy_path is None else str(policy_path)
     with tempfile.TemporaryDirectory() as scratch:
         if policy_path is None:
             policy_path = random_policy_checkpoint(Path(scratch) / "random.pt")
@@ -220,7 +221,7 @@ def bench_autonomous(
         "trials_per_minute": throughput,
         "trial_seconds": ev.TIME_CAP_FACTOR * task.duration_range[1],
         "image_size": f"{cameras.height}x{cameras.width}",
-        "policy": str(policy_path) if policy_path else "random cpu config",
+        "policy": label,
         "duration_s": duration,
         "threads": threads,
     }

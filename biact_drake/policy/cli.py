@@ -36,7 +36,10 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=None, help="override the config's total step count")
     parser.add_argument("--device", default="auto", help="auto (CUDA if available) | cpu | cuda | cuda:N")
     parser.add_argument(
-        "--loader-workers", type=int, default=1, help="processes that load batches ahead of the step (0: none)"
+        "--loader-workers",
+        type=int,
+        default=None,
+        help="processes that load batches ahead of the step (default: 2 on a GPU, 0 on the CPU)",
     )
     parser.set_defaults(func=run_train)
     return parser

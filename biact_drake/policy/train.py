@@ -189,7 +189,7 @@ def train(
     resume: bool = False,
     steps: int | None = None,
     device: str | None = None,
-    loader_workers: int = 1,
+    loader_workers: int | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> TrainResult:
@@ -205,7 +205,9 @@ def train(
     ``device``. With no validation episodes (one episode, or ``val_fraction`` 0) the fixed
     validation batches are drawn from the training episodes, so ``best.pt`` tracks the training
     fit. ``loader_workers`` processes read and decode the next batches while the model trains
-    (0: in the training loop itself).
+    (0: in the training loop itself; None: 2 on a GPU, 0 on the CPU, where measured here a
+    worker only competes for the two cores: 6.5 steps/s without, 6.1-6.8 with one). The draws
+    do not depend on it: the same run gives the same losses either way.
     """
     out_dir = Path(out_dir)
     data_dir = Path(data_dir)
@@ -249,6 +251,8 @@ def train(
         stats = None
     config.validate()
     out_dir.mkdir(parents=True, exist_ok=True)
+    if loader_workers is None:
+        loader_workers = 2 if device.type == "cuda" else 0
 
     with deterministic(config.seed):
         train_set = EpisodeDataset(train_paths, config, stats)

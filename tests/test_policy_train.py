@@ -225,7 +225,7 @@ def test_an_interrupted_run_saves_at_the_step_boundary_and_resumes_exactly(episo
 
     from biact_drake.policy import train as training
 
-    config = tiny_config(steps=6, val_every=100, val_fraction=0.34, dropout=0.1)
+    config = tiny_config(steps=6, val_every=100, val_fraction=0.34, dropout=0.1, lr_schedule="cosine")
     quiet = dict(progress=False, log=lambda _: None)
     whole = train(episodes, config, tmp_path / "whole", **quiet)
     real_step, calls = training.train_step, []
@@ -244,3 +244,13 @@ def test_an_interrupted_run_saves_at_the_step_boundary_and_resumes_exactly(episo
     resumed = train(episodes, None, tmp_path / "cut", resume=True, **quiet)
     assert resumed.train_loss == whole.train_loss
     _assert_same_weights(whole.last, resumed.last)
+
+
+def test_the_cosine_schedule_falls_from_the_rate_to_its_floor():
+    from biact_drake.policy.train import learning_rate_factor
+
+    config = tiny_config(steps=100, lr_schedule="cosine", lr_min_ratio=0.1)
+    factors = [learning_rate_factor(config, step) for step in range(101)]
+    assert factors[0] == 1.0 and factors[-1] == pytest.approx(0.1) and factors[50] == pytest.approx(0.55)
+    assert all(a >= b for a, b in zip(factors, factors[1:], strict=False))
+    assert learning_rate_factor(tiny_config(), 50) == 1.0

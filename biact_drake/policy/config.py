@@ -17,6 +17,7 @@ from biact_drake.errors import UserError
 SHIPPED_CONFIGS = ("paper", "cpu")
 _CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 BACKBONE_NORMS = ("group", "frozen_batchnorm")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 class PolicyConfigError(UserError, ValueError):
@@ -76,6 +77,11 @@ class PolicyConfig:
     lr: float = 1e-5
     backbone_lr: float = 1e-5
     weight_decay: float = 1e-4
+    # "constant" (ACT's), or "cosine": both rates fall along a half cosine from their value at step
+    # 0 to lr_min_ratio of it at `steps` (a function of the step alone, so a resumed run follows
+    # it; resuming with more steps stretches the rest of it).
+    lr_schedule: str = "constant"
+    lr_min_ratio: float = 0.05
     # Gradient-norm clip (0 disables).
     grad_clip_norm: float = 0.0
     batch_size: int = 8
@@ -165,6 +171,9 @@ class PolicyConfig:
         number("backbone_lr", 0.0)
         number("weight_decay", 0.0)
         number("grad_clip_norm", 0.0)
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise PolicyConfigError(f"policy.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        number("lr_min_ratio", 0.0, 1.0)
         number("val_fraction", 0.0, 0.9)
 
     def to_dict(self) -> dict:

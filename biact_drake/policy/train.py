@@ -89,6 +89,14 @@ def make_optimizer(model: ACT, config: PolicyConfig) -> torch.optim.AdamW:
     return torch.optim.AdamW(groups, weight_decay=config.weight_decay)
 
 
+def learning_rate_factor(config: PolicyConfig, step: int) -> float:
+    """The schedule's multiplier of the configured rates at ``step`` (0-based)."""
+    if config.lr_schedule == "constant":
+        return 1.0
+    progress = min(step / max(config.steps, 1), 1.0)
+    return config.lr_min_ratio + (1.0 - config.lr_min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
 def train_step(
     model: ACT, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor], config: PolicyConfig
 ) -> dict:
@@ -260,6 +268,7 @@ def train(
         val_set = EpisodeDataset(val_paths, config, stats) if val_paths else None
         model = ACT(config).to(device)
         optimizer = make_optimizer(model, config)
+        base_rates = [group["lr"] for group in optimizer.param_groups]
         val_source = val_set if val_set is not None else train_set
         fixed = torch.Generator().manual_seed(config.seed + 1)
         val_indices = torch.randint(len(val_source), (config.val_batches, config.batch_size), generator=fixed).tolist()
@@ -319,6 +328,9 @@ def train(
                         raise TrainingInterrupted(step, last_path)
                     batch = to_device(samples, device)
                     batch["images"] = augment_images(batch["images"], config, step_generator(config.seed, step, 1))
+                    factor = learning_rate_factor(config, step)
+                    for group, base in zip(optimizer.param_groups, base_rates, strict=True):
+                        group["lr"] = base * factor
                     parts = train_step(model, optimizer, batch, config)
                     step += 1
                     history["train_loss"].append(parts["loss"])

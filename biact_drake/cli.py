@@ -262,7 +262,9 @@ def cmd_collect(args: argparse.Namespace) -> int:
 def _execution(args: argparse.Namespace):
     from biact_drake.config import ExecutionConfig
 
-    return ExecutionConfig(mode=args.mode, hold=args.hold, execute_steps=args.execute_steps)
+    return ExecutionConfig(
+        mode=args.mode, hold=args.hold, execute_steps=args.execute_steps, force_channel=args.force_channel
+    )
 
 
 def _objects(task: str, text: str | None) -> list[str]:
@@ -484,7 +486,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
 
 
 def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
-    from biact_drake.config import COMMAND_HOLDS, EXECUTION_MODES, ExecutionConfig
+    from biact_drake.config import COMMAND_HOLDS, EXECUTION_MODES, FORCE_CHANNELS, ExecutionConfig
 
     defaults = ExecutionConfig()
     parser.add_argument(
@@ -495,6 +497,12 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--execute-steps", type=int, default=defaults.execute_steps, help="chunk mode: commands per query (0: all k)"
+    )
+    parser.add_argument(
+        "--force-channel",
+        choices=FORCE_CHANNELS,
+        default=defaults.force_channel,
+        help="joints whose force channel follows a Bi-ACT policy's τ (default: all)",
     )
 
 

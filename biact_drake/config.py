@@ -394,6 +394,7 @@ class PerturbationConfig(_Validated):
 
 EXECUTION_MODES = ("chunk", "ensemble")
 COMMAND_HOLDS = ("foh", "zoh")
+FORCE_CHANNELS = ("all", "gripper", "none")
 
 
 @dc.dataclass
@@ -413,6 +414,11 @@ class ExecutionConfig(_Validated):
     # learned from was. "zoh": each command is held for the whole period, as predicted (its ω
     # included); the follower then sees a 100 Hz staircase.
     hold: str = "foh"
+    # Which joints' force channel follows the command's τ: "all" (Bi-ACT's four-channel control),
+    # "gripper" (the grip force only; the arm's joints run position and velocity control), or
+    # "none" (the "w/o force" ablation, Kf = 0). A w/o-force policy, which predicts no τ, always
+    # runs with "none".
+    force_channel: str = "all"
     # Policy steps per second: the rate the demonstrations were recorded at.
     rate_hz: float = 100.0
     # Safety: a command beyond the joint limits by more than position_margin (rad, motor side),
@@ -429,6 +435,8 @@ class ExecutionConfig(_Validated):
     def validate(self):
         if self.mode not in EXECUTION_MODES:
             raise ConfigError(f"execution.mode must be one of {EXECUTION_MODES}, got {self.mode!r}")
+        if self.force_channel not in FORCE_CHANNELS:
+            raise ConfigError(f"execution.force_channel must be one of {FORCE_CHANNELS}, got {self.force_channel!r}")
         if self.hold not in COMMAND_HOLDS:
             raise ConfigError(f"execution.hold must be one of {COMMAND_HOLDS}, got {self.hold!r}")
         if not isinstance(self.execute_steps, int) or isinstance(self.execute_steps, bool) or self.execute_steps < 0:

@@ -236,7 +236,8 @@ def MakeAutonomousStation(
     :mod:`biact_drake.policy.system`) is added as the system "policy", executed as ``execution``
     says; it needs ``cameras``. Without a policy the diagram has an input port ``leader_command``
     (15) instead, e.g. for a scripted command. ``force_channel`` (default: on unless the policy is
-    a w/o-force one, ``action_dim`` 10) keeps Kf as configured; off sets Kf = 0, so the follower
+    a w/o-force one, ``action_dim`` 10) keeps Kf as configured on the joints
+    ``execution.force_channel`` names (all, or the gripper only); off sets Kf = 0, so the follower
     runs the position and velocity channels only and ignores the command's τ (the paper's "w/o
     force" ablation).
 
@@ -257,11 +258,13 @@ def MakeAutonomousStation(
     config.validate()
     execution = execution or ExecutionConfig()
     execution.validate()
-    if force_channel is None:
+    if force_channel is None:  # the policy's variant decides, then the execution config
         force_channel = policy is None or int(policy.action_dim) == ARM_STATE_SIZE
+    channels = execution.force_channel if force_channel else "none"
     gains = config.controller
-    if not force_channel:
-        gains = dc.replace(gains, force_gain=[0.0] * NUM_JOINTS)
+    if channels != "all":
+        kept = [0.0] * (NUM_JOINTS - 1) + [gains.force_gain[-1] if channels == "gripper" else 0.0]
+        gains = dc.replace(gains, force_gain=kept)
 
     builder = DiagramBuilder()
     plant, scene_graph, arms = AddStationPlant(builder, config, scene, roles=(FOLLOWER,))

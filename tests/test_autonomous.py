@@ -242,3 +242,11 @@ def test_a_command_just_past_a_joint_limit_is_clamped_to_it_not_held():
     context, logs = _run(station, 0.3, "leader_command")
     assert station.GetSubsystemByName("policy").counts(context)["held_steps"] == 0
     assert logs["leader_command"][:, NUM_JOINTS - 1].max() == pytest.approx(2.75)
+
+
+def test_the_force_channel_can_follow_the_grip_alone():
+    station = _station(ScriptedPolicy(), ExecutionConfig(force_channel="gripper"))
+    gain = station.GetSubsystemByName("controller").GetSubsystemByName("law").D()
+    tau_command = gain[:, 20 + 2 * NUM_JOINTS :]  # columns of the leader command's τ
+    np.testing.assert_array_equal(tau_command[: NUM_JOINTS - 1], 0.0)
+    assert abs(tau_command[NUM_JOINTS - 1, NUM_JOINTS - 1]) > 0

@@ -182,3 +182,15 @@ def test_the_split_is_a_seeded_shuffle_that_mixes_objects():
     # Not a block of neighbouring names (the order a collection writes), and both objects validate.
     assert all(val != sorted(paths)[: len(val)] and val != sorted(paths)[-len(val) :] for _, val in splits.values())
     assert any({"softball", "foam_ball"} <= {p.stem.split("_", 2)[2] for p in val} for _, val in splits.values())
+
+
+def test_state_noise_goes_where_its_fields_say():
+    from biact_drake.policy.dataset import augment_state
+
+    state = torch.zeros(256, 15)
+    generator = torch.Generator().manual_seed(0)
+    assert augment_state(state, tiny_config(), generator) is state
+    force_only = augment_state(state, tiny_config(augment_force_noise=0.5), generator)
+    assert torch.all(force_only[:, :10] == 0) and abs(force_only[:, 10:].std().item() - 0.5) < 0.05
+    both = augment_state(state, tiny_config(augment_state_noise=0.2, augment_force_noise=0.5), generator)
+    assert abs(both[:, :10].std().item() - 0.2) < 0.03

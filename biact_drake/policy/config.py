@@ -69,6 +69,11 @@ class PolicyConfig:
     # (multiplicative, ±augment_brightness; 0 disables). Applied to training batches only.
     augment_shift: float = 0.0
     augment_brightness: float = 0.0
+    # Gaussian noise added to the follower state the network sees in training, in units of each
+    # dimension's std: on θ and ω, and on τ (the force input) separately; 0 disables. The policy
+    # then meets states a little off the demonstrations' without leaning on them.
+    augment_state_noise: float = 0.0
+    augment_force_noise: float = 0.0
 
     # --- Training ---
     # Loss = L1 over valid chunk elements + kl_weight · KL(q(z | state, actions) ‖ N(0, I)).
@@ -166,6 +171,8 @@ class PolicyConfig:
         number("std_floor", 0.0, low_open=True)
         number("augment_shift", 0.0, 0.5)
         number("augment_brightness", 0.0, 1.0)
+        number("augment_state_noise", 0.0, 2.0)
+        number("augment_force_noise", 0.0, 2.0)
         number("kl_weight", 0.0)
         number("lr", 0.0, low_open=True)
         number("backbone_lr", 0.0)

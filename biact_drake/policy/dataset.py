@@ -220,3 +220,16 @@ def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.
         scale = 1 + (torch.rand(len(flat), generator=generator) * 2 - 1) * b
         flat = (flat * scale.to(flat.device)[:, None, None, None]).clamp_(0, 1)
     return flat.view(batch, cameras, 3, height, width)
+
+
+def augment_state(state: torch.Tensor, config: PolicyConfig, generator: torch.Generator) -> torch.Tensor:
+    """Normalised states (B, D) with Gaussian noise of ``augment_state_noise`` on θ, ω and of
+    ``augment_force_noise`` on τ (Bi-ACT's force input); unchanged when both are 0."""
+    from biact_drake.config import NUM_JOINTS
+
+    if config.augment_state_noise == 0 and config.augment_force_noise == 0:
+        return state
+    scale = torch.full((state.shape[-1],), config.augment_state_noise)
+    scale[2 * NUM_JOINTS :] = config.augment_force_noise
+    noise = torch.randn(state.shape, generator=generator) * scale
+    return state + noise.to(state.device)

@@ -28,6 +28,7 @@ from biact_drake.policy.config import PolicyConfig, PolicyConfigError
 from biact_drake.policy.dataset import (
     EpisodeDataset,
     augment_images,
+    augment_state,
     describe_episodes,
     split_episodes,
     stack_samples,
@@ -328,6 +329,7 @@ def train(
                         raise TrainingInterrupted(step, last_path)
                     batch = to_device(samples, device)
                     batch["images"] = augment_images(batch["images"], config, step_generator(config.seed, step, 1))
+                    batch["state"] = augment_state(batch["state"], config, step_generator(config.seed, step, 2))
                     factor = learning_rate_factor(config, step)
                     for group, base in zip(optimizer.param_groups, base_rates, strict=True):
                         group["lr"] = base * factor

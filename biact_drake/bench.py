@@ -225,3 +225,32 @@ def bench_autonomous(
         "duration_s": duration,
         "threads": threads,
     }
+
+
+def bench_ray(episode_dir, *, workers: int = 2, trials: int = 10) -> dict:
+    """Trials per minute of the oracle (``replay:episode_dir``, its first ``trials`` episodes) through
+    the local process pool and through a local Ray cluster, at the same worker count, in one run
+    (Ray's start-up is timed apart, so the rates compare the two schedulers' overhead)."""
+    from biact_drake import evaluate as ev
+    from biact_drake.executor import connect_ray
+
+    setup = ev.EvalSetup(policy=f"replay:{episode_dir}", task="pick_place")
+    jobs = ev.plan_replay(episode_dir)[:trials]
+    start = time.perf_counter()
+    ray = connect_ray("local", num_cpus=workers)
+    startup = time.perf_counter() - start
+    rates = {}
+    try:
+        for name, scheduler in (("pool", None), ("ray", "local"), ("pool_again", None)):
+            start = time.perf_counter()
+            results = list(ev.evaluate(setup, jobs, workers=workers, ray=scheduler))
+            rates[name] = 60.0 * len(results) / (time.perf_counter() - start)
+    finally:
+        ray.shutdown()
+    return {
+        "trials_per_minute": rates,
+        "ray_over_pool": rates["ray"] / (0.5 * (rates["pool"] + rates["pool_again"])),
+        "ray_startup_s": startup,
+        "workers": workers,
+        "trials": len(jobs),
+    }

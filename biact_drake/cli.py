@@ -85,6 +85,22 @@ def cmd_bench_station(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_ray(args: argparse.Namespace) -> int:
+    from biact_drake.bench import bench_ray
+
+    result = bench_ray(args.episode_dir, workers=max(args.workers, 1), trials=args.trials)
+    if args.json:
+        _print_json(result)
+    else:
+        rates = result["trials_per_minute"]
+        print(
+            f"pool {rates['pool']:.1f} / {rates['pool_again']:.1f}, Ray {rates['ray']:.1f} trials per minute "
+            f"({result['workers']} workers): Ray at {result['ray_over_pool']:.2f} of the pool; "
+            f"Ray's start {result['ray_startup_s']:.1f} s"
+        )
+    return 0
+
+
 def cmd_bench_autonomous(args: argparse.Namespace) -> int:
     from biact_drake.bench import bench_autonomous
 
@@ -711,6 +727,13 @@ def build_parser() -> argparse.ArgumentParser:
     autonomous_bench.add_argument("--config", type=Path, default=None)
     autonomous_bench.add_argument("--json", action="store_true")
     autonomous_bench.set_defaults(func=cmd_bench_autonomous)
+
+    ray_bench = bench_sub.add_parser("ray", help="eval throughput through the local pool vs a local Ray cluster")
+    ray_bench.add_argument("episode_dir", type=Path, help="a directory of pick-and-place episodes (replayed)")
+    ray_bench.add_argument("--workers", type=int, default=2)
+    ray_bench.add_argument("--trials", type=int, default=10)
+    ray_bench.add_argument("--json", action="store_true")
+    ray_bench.set_defaults(func=cmd_bench_ray)
 
     _add_policy_commands(subparsers, bench_sub)
     return parser

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import multiprocessing
+import os
 from collections.abc import Callable, Iterator, Sequence
 
 from biact_drake.errors import UserError
@@ -76,7 +77,15 @@ def connect_ray(address: str, num_cpus: int | None = None):
         raise UserError("--ray needs Ray: pip install '.[ray]'") from None
     if not ray.is_initialized():
         if address == "local":
-            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+            # Ray runs its workers at niceness 15 by default: beside any other load they would
+            # starve (measured here beside a training run: 5-8× slower trials). This process's
+            # own niceness, as the local pool's workers inherit it.
+            ray.init(
+                num_cpus=num_cpus,
+                include_dashboard=False,
+                log_to_driver=False,
+                _system_config={"worker_niceness": os.nice(0)},
+            )
         else:
             ray.init(address=address, log_to_driver=False)
     return ray

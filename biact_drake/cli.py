@@ -189,6 +189,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
         from biact_drake.replay import write_frame_strip
 
         summary["frames"] = str(write_frame_strip(episode, args.frames))
+    if args.plot:
+        from biact_drake.replay import write_joint_plot
+
+        summary["plot"] = str(write_joint_plot(episode, args.plot))
     meshcat = _open_meshcat(args)
     if meshcat is not None:
         replay_in_meshcat(episode, meshcat)
@@ -200,7 +204,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"{args.episode}: task {summary['task']}, object {summary['object']}, {summary['steps']} steps "
             f"({summary['seconds']:.2f} s at {summary['record_rate_hz']:g} Hz)"
         )
-        for key in ("mp4", "html", "frames"):
+        for key in ("mp4", "html", "frames", "plot"):
             if key in summary:
                 print(f"  {key} saved to {summary[key]}")
     _wait_for_meshcat(args)
@@ -388,6 +392,9 @@ def _csv(text: str) -> list[str]:
     return [item.strip() for item in text.split(",") if item.strip()]
 
 
+DEFAULT_TRIALS = {"eval": 10, "sweep": 3}  # per object, when --trials is not given
+
+
 def _eval_setup_and_jobs(args: argparse.Namespace, record_dir: Path | None = None):
     """The EvalSetup and trial jobs of ``eval``'s and ``sweep``'s shared flags."""
     from biact_drake import evaluate as ev
@@ -404,10 +411,14 @@ def _eval_setup_and_jobs(args: argparse.Namespace, record_dir: Path | None = Non
     )
     ev.check_setup(setup)
     if setup.is_replay:
-        return setup, ev.plan_replay(setup.policy.removeprefix(ev.REPLAY_PREFIX), args.task)
+        # The oracle redoes demonstrations: all of them unless --objects / --trials pick some.
+        objects = None if args.objects in (None, "all") else _objects(args.task, args.objects)
+        directory = setup.policy.removeprefix(ev.REPLAY_PREFIX)
+        return setup, ev.plan_replay(directory, args.task, objects=objects, per_object=args.trials)
     policy = ev.load_policy(setup)  # a missing, foreign or other-task checkpoint fails here, once
     seeds = [e["seed"] for e in (policy.training_data or {}).get("episodes", [])]
-    jobs = ev.plan_trials(args.task, _objects(args.task, args.objects), args.trials, args.seed, training_seeds=seeds)
+    trials = DEFAULT_TRIALS[args.command] if args.trials is None else args.trials
+    jobs = ev.plan_trials(args.task, _objects(args.task, args.objects), trials, args.seed, training_seeds=seeds)
     return setup, jobs
 
 
@@ -578,6 +589,9 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("episode", type=Path)
     replay.add_argument("--mp4", type=Path, default=None, help="write both camera streams side by side here")
     replay.add_argument("--frames", type=Path, default=None, help="write six overhead frames side by side (PNG)")
+    replay.add_argument(
+        "--plot", type=Path, default=None, help="plot the follower's θ and τ̂ against the command it tracked (PNG)"
+    )
     replay.add_argument("--meshcat", action="store_true", help="show the motion in Meshcat (prints the URL)")
     replay.add_argument("--html", type=Path, default=None, help="save a self-contained Meshcat replay here")
     replay.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
@@ -591,7 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--objects", default=None, help="all | comma-separated names (default: all nine; drawer: foam_ball)"
     )
-    evaluate.add_argument("--trials", type=int, default=10, help="trials per object (default: 10, the paper's)")
+    evaluate.add_argument(
+        "--trials", type=int, default=None, help="trials per object (default: 10, the paper's; the oracle: every episode)"
+    )
     evaluate.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
     _add_execution_arguments(evaluate)
     evaluate.add_argument("--workers", type=int, default=1, help="worker processes")
@@ -634,7 +650,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--policy", default=None, help="a checkpoint (.pt), or replay:EPISODE_DIR (the oracle)")
     sweep.add_argument("--task", choices=TASKS, default=None)
     sweep.add_argument("--objects", default=None, help="all | comma-separated names (default: all nine)")
-    sweep.add_argument("--trials", type=int, default=3, help="trials per object and value (default: 3)")
+    sweep.add_argument(
+        "--trials", type=int, default=None, help="trials per object and value (default: 3; the oracle: every episode)"
+    )
     sweep.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
     sweep.add_argument("--vary", required=True, help="NAME=v1,v2,...: " + ", ".join(_sweep_factors()))
     _add_execution_arguments(sweep)

@@ -219,8 +219,17 @@ def plan_trials(
     return [TrialJob(k * trials + j, task, name, seeds[j]) for k, name in enumerate(objects) for j in range(trials)]
 
 
-def plan_replay(directory: str | Path, task: str | None = None) -> list[TrialJob]:
-    """One trial per episode of ``directory``, on its own task, object and seed."""
+def plan_replay(
+    directory: str | Path,
+    task: str | None = None,
+    *,
+    objects: Sequence[str] | None = None,
+    per_object: int | None = None,
+) -> list[TrialJob]:
+    """One trial per episode of ``directory``, on its own task, object and seed: every episode, or
+    those of ``objects``, at most the first ``per_object`` of each."""
+    if per_object is not None and per_object < 1:
+        raise EvaluationError(f"--trials must be >= 1, got {per_object}")
     try:
         paths = list_episodes(directory)
     except FileNotFoundError as error:
@@ -233,7 +242,20 @@ def plan_replay(directory: str | Path, task: str | None = None) -> list[TrialJob
         if task is not None and attrs["task"] != task:
             raise EvaluationError(f"{path.name} is a {attrs['task']!r} episode, not {task!r}")
         jobs.append(TrialJob(k, str(attrs["task"]), str(attrs["object"]), int(attrs["seed"]), path))
-    return jobs
+    if objects is not None:
+        missing = sorted(set(objects) - {job.object_name for job in jobs})
+        if missing:
+            raise EvaluationError(f"{directory} has no episodes of {missing}")
+        jobs = [job for job in jobs if job.object_name in objects]
+    if per_object is not None:
+        taken: dict[str, int] = {}
+        kept = []
+        for job in jobs:
+            taken[job.object_name] = taken.get(job.object_name, 0) + 1
+            if taken[job.object_name] <= per_object:
+                kept.append(job)
+        jobs = kept
+    return [dc.replace(job, index=k) for k, job in enumerate(jobs)]
 
 
 # --- one trial --------------------------------------------------------------------------------

@@ -143,3 +143,33 @@ def write_frame_strip(
     if not cv2.imwrite(str(path), np.concatenate(tiles, axis=1)):
         raise OSError(f"OpenCV cannot write {path}")
     return path
+
+
+def write_joint_plot(episode: Episode, path: str | Path) -> Path:
+    """Plots the follower's θ and τ̂ against the command it tracked (the episode's action: the
+    leader's in teleoperation, the policy's or the oracle's in autonomous mode), one column per joint.
+    The torque row shows −τ of the command: the force channel drives τ̂_command + τ̂_follower → 0."""
+    from matplotlib.figure import Figure
+
+    from biact_drake.config import JOINT_NAMES
+
+    path = Path(path)
+    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    t = np.arange(len(episode)) / rate
+    fig = Figure(figsize=(15, 5), layout="constrained")
+    axes = fig.subplots(2, 5, sharex=True)
+    for j, name in enumerate(JOINT_NAMES):
+        for row, (offset, sign, unit) in enumerate(((0, 1, "θ (rad)"), (10, -1, "τ̂ (N·m)"))):
+            ax = axes[row, j]
+            ax.plot(t, sign * episode.action[:, offset + j], "k--", lw=1, label=("command", "−command")[row])
+            ax.plot(t, episode.follower[:, offset + j], lw=1, label="follower")
+            ax.grid(True, alpha=0.3)
+            if j == 0:
+                ax.set_ylabel(unit)
+        axes[0, j].set_title(name)
+        axes[1, j].set_xlabel("time (s)")
+    axes[0, 0].legend(fontsize="small")
+    axes[1, 0].legend(fontsize="small")
+    fig.suptitle(f"{episode.attrs.get('task', '')} · {episode.attrs.get('object', '')}")
+    fig.savefig(path, dpi=80)
+    return path

@@ -36,6 +36,7 @@ import numpy as np
 from biact_drake.errors import UserError
 
 VARIANTS = {"bi_act": True, "no_force": False}  # variant -> use_force
+TASK_ORDER = ("pick_place", "drawer")
 VARIANT_LABELS = {"bi_act": "Bi-ACT", "no_force": "w/o force"}
 STAGES = ("collect", "train", "eval", "report")
 # The Bi-ACT paper's results (success %, total over the stages), Bi-ACT / w/o force.
@@ -62,7 +63,7 @@ class ReproducePlan:
     """What to run. Defaults: the paper's counts at the cpu policy config."""
 
     out: Path
-    tasks: tuple[str, ...] = ("pick_place", "drawer")
+    tasks: tuple[str, ...] = TASK_ORDER
     variants: tuple[str, ...] = ("bi_act", "no_force")
     seeds: tuple[int, ...] = (0, 1)
     # The drawer, as in the paper: Bi-ACT only, one training seed (w/o force if listed here).
@@ -245,6 +246,8 @@ def reproduce(plan: ReproducePlan, *, stages: Sequence[str] = STAGES, progress=p
         seconds = run_stage(stage)
         if not stage.done():
             raise ReproduceError(f"stage '{stage.name}' ended without completing; see {stage.log}")
+        # Re-read first: another reproduce over the same directory (another task) may have added stages.
+        timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
         timing[stage.name] = timing.get(stage.name, 0.0) + seconds
         timing_path.parent.mkdir(parents=True, exist_ok=True)
         timing_path.write_text(json.dumps(timing, indent=1) + "\n")
@@ -255,14 +258,16 @@ def reproduce(plan: ReproducePlan, *, stages: Sequence[str] = STAGES, progress=p
     return summary
 
 
-def _variant_results(plan: ReproducePlan, task: str) -> dict[str, list[dict]]:
-    """variant -> the results.json payloads of its evaluated seeds."""
-    found: dict[str, list[dict]] = {}
-    for variant, seed in plan.runs(task):
-        path = plan.out / "eval" / run_name(task, variant, seed) / "results.json"
-        if path.is_file():
-            found.setdefault(variant, []).append(json.loads(path.read_text()))
-    return found
+def _variant_results(out: Path, task: str) -> dict[str, list[dict]]:
+    """variant -> the results.json payloads of every evaluated seed of ``task`` under ``out``, by seed."""
+    found: dict[str, list[tuple[int, dict]]] = {}
+    for variant in VARIANTS:
+        prefix = run_name(task, variant, 0).removesuffix("0")  # <task>_<variant>_s
+        for path in (out / "eval").glob(f"{prefix}*/results.json"):
+            seed = path.parent.name[len(prefix) :]
+            if seed.isdigit():
+                found.setdefault(variant, []).append((int(seed), json.loads(path.read_text())))
+    return {variant: [payload for _, payload in sorted(runs, key=lambda r: r[0])] for variant, runs in found.items()}
 
 
 def _mean_rates(payloads: list[dict]) -> dict[str, dict[str, float]]:
@@ -276,11 +281,14 @@ def _mean_rates(payloads: list[dict]) -> dict[str, dict[str, float]]:
 
 
 def write_report(plan: ReproducePlan, timing: dict) -> dict:
-    """results.md (ours beside the paper's, per variant and per run), results_<task>.png, summary.json."""
+    """results.md (ours beside the paper's, per variant and per run), results_<task>.png, summary.json.
+
+    The report covers every evaluated run under the plan's directory, of every task, so that running
+    one task's stages does not drop the other task's results from it."""
     lines = ["# Reproduction results", ""]
     summary = {"out": str(plan.out), "stage_seconds": timing, "tasks": {}}
-    for task in plan.tasks:
-        found = _variant_results(plan, task)
+    for task in TASK_ORDER:
+        found = _variant_results(plan.out, task)
         if not found:
             continue
         task_summary = {}
@@ -298,7 +306,8 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         if task == "drawer":
             lines += ["", f"The paper: Bi-ACT {PAPER_DRAWER} % at every stage over 5 trials."]
-        lines += ["", f"Mean over training seeds {', '.join(str(s) for _, s in plan.runs(task))}; each run:", ""]
+        counts = ", ".join(f"{VARIANT_LABELS[v]} {len(p)}" for v, p in found.items())
+        lines += ["", f"Mean over the evaluated training seeds ({counts}); each run:", ""]
         for variant, payloads in found.items():
             runs = []
             for payload in payloads:

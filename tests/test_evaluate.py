@@ -46,6 +46,20 @@ def test_the_oracle_redoes_every_demonstration(pick_place_collection, tmp_path):
         assert result.max_current_ratio < 1.0
 
 
+def test_the_oracle_takes_the_demonstrations_of_the_objects_and_count_asked_for(pick_place_collection):
+    directory, _, _ = pick_place_collection
+    every = ev.plan_replay(directory, "pick_place")
+    names = sorted({job.object_name for job in every})
+    (first,) = ev.plan_replay(directory, "pick_place", objects=[names[0]], per_object=1)
+    assert first.object_name == names[0] and first.index == 0
+    assert first.episode == next(job.episode for job in every if job.object_name == names[0])
+    assert len(ev.plan_replay(directory, "pick_place", per_object=1)) == len(names)
+    with pytest.raises(ev.EvaluationError, match="no episodes of \\['glue_jar'\\]"):
+        ev.plan_replay(directory, "pick_place", objects=["glue_jar"])
+    with pytest.raises(ev.EvaluationError, match="--trials must be >= 1"):
+        ev.plan_replay(directory, "pick_place", per_object=0)
+
+
 def test_a_trained_policy_drives_the_station_and_foreign_cameras_are_refused(checkpoint):
     policy = ActPolicy.load(checkpoint)
     assert policy.training_data["task"] == "pick_place"

@@ -181,11 +181,16 @@ def test_replay_in_meshcat_and_from_the_command_line(episode_file, tmp_path, cap
     replay_in_meshcat(dataclasses.replace(episode, plant_positions=episode.plant_positions[:10]), short)
     assert len(meshcat.StaticHtml()) - empty > 2 * (len(short.StaticHtml()) - empty) > 0
 
-    mp4, html = tmp_path / "e.mp4", tmp_path / "e.html"
-    assert main(["replay", str(episode_file), "--mp4", str(mp4), "--html", str(html), "--json"]) == 0
+    mp4, html, frames, plot = (tmp_path / name for name in ("e.mp4", "e.html", "f.png", "p.png"))
+    command = ["replay", str(episode_file), "--mp4", str(mp4), "--html", str(html), "--json"]
+    assert main([*command, "--frames", str(frames), "--plot", str(plot)]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["steps"] == 100 and summary["task"] == "teleop_free" and summary["plant_positions"]
     assert mp4.stat().st_size > 0 and html.stat().st_size > 0
+    strip = cv2.imread(str(frames))
+    height, width = read_episode(episode_file).images["overhead"].shape[1:3]
+    assert strip.shape == (2 * height, 6 * 2 * width, 3) and strip.std() > 10
+    assert cv2.imread(str(plot)).std() > 10
 
     future = tmp_path / "future.hdf5"
     future.write_bytes(episode_file.read_bytes())

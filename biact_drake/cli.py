@@ -606,7 +606,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--objects", default=None, help="all | comma-separated names (default: all nine; drawer: foam_ball)"
     )
     evaluate.add_argument(
-        "--trials", type=int, default=None, help="trials per object (default: 10, the paper's; the oracle: every episode)"
+        "--trials",
+        type=int,
+        default=None,
+        help="trials per object (default: 10, the paper's; the oracle: every episode)",
     )
     evaluate.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
     _add_execution_arguments(evaluate)

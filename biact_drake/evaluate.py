@@ -709,9 +709,14 @@ def compare_table(directories: Sequence[str | Path]) -> str:
 
 def run_meta(setup: EvalSetup, *, label: str | None = None, seed: int | None = None) -> dict:
     """Provenance of an evaluation: what ran, how, on which code and machine."""
-    import pydrake
+    from importlib.metadata import PackageNotFoundError, version
 
     from biact_drake.policy.checkpoint import git_revision
+
+    try:
+        drake = version("drake")  # the wheel's version (pydrake itself has no __version__)
+    except PackageNotFoundError:  # a source build of Drake
+        drake = "unknown"
 
     meta = {
         "policy": setup.policy,
@@ -722,7 +727,7 @@ def run_meta(setup: EvalSetup, *, label: str | None = None, seed: int | None = N
         "perturbation": yaml_dump_typed(setup.perturbation),
         "communication_delay_s": setup.config.controller.communication_delay,
         "git_revision": git_revision(),
-        "drake": getattr(pydrake, "__version__", "unknown"),
+        "drake": drake,
         "python": platform.python_version(),
         "machine": f"{platform.machine()}, {multiprocessing.cpu_count()} cores",
     }

@@ -101,6 +101,8 @@ def test_eval_writes_every_output_and_the_same_seed_gives_the_same_result(checkp
     assert {"held_steps", "max_current_ratio", "min_joint_margin_rad"} <= summary.keys()
     for name in ("results.json", "results.md", "results.csv", "results.png"):
         assert (tmp_path / "a" / name).stat().st_size > 0, name
+    meta = json.loads((tmp_path / "a" / "results.json").read_text())["meta"]
+    assert meta["drake"][0].isdigit() and meta["torch"].startswith("2.") and len(meta["git_revision"]) >= 7
     trials = sorted((tmp_path / "a" / "trials").glob("*.hdf5"))
     assert len(trials) == 2
     from biact_drake.episodes import read_episode

@@ -86,6 +86,41 @@ def test_the_delay_postpones_the_command_by_exactly_its_length():
         np.testing.assert_array_equal(run["plant_state"][:base], base_run["plant_state"][:base])
 
 
+def test_torque_noise_reaches_the_policys_tau_only():
+    """The policy reads τ̂ with the named noise (std, fresh each query); θ and ω are untouched."""
+
+    class Recording:
+        chunk_size, action_dim, cameras = 1, 3 * NUM_JOINTS, ()
+
+        def __init__(self):
+            self.states = []
+
+        def predict(self, state, images):
+            self.states.append(np.array(state))
+            return np.concatenate([home, np.zeros(2 * NUM_JOINTS)])[None]
+
+    home = np.asarray(StationConfig().initial_positions)
+    seen = {}
+    for noise in (0.0, 0.05):
+        policy = Recording()
+        task = get_task("pick_place")
+        station = MakeAutonomousStation(
+            StationConfig(),
+            policy=policy,
+            scene=task.make_scene("foam_ball", task.object_pose("foam_ball", 3, home)),
+            cameras=None,
+            perturbation=PerturbationConfig(torque_noise=noise, noise_seed=4),
+        )
+        Simulator(station).AdvanceTo(0.3)
+        seen[noise] = np.array(policy.states)
+    quiet, noisy = seen[0.0], seen[0.05]
+    assert len(quiet) == len(noisy) >= 30
+    np.testing.assert_array_equal(quiet[:, : 2 * NUM_JOINTS], noisy[:, : 2 * NUM_JOINTS])
+    difference = noisy[:, 2 * NUM_JOINTS :] - quiet[:, 2 * NUM_JOINTS :]
+    assert 0.035 < difference.std() < 0.065
+    assert np.abs(np.diff(difference, axis=0)).min() > 0  # a fresh sample at every query
+
+
 def test_the_object_offset_and_mass_change_the_object_only(pick_place_collection, tmp_path):
     from biact_drake.evaluate import plan_replay, run_trial
     from biact_drake.tasks.objects import object_body

@@ -150,4 +150,5 @@ def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(
         timeout=600,
     )
     assert run.returncode == 0, run.stderr[-2000:]
-    assert "Meshcat: http" in run.stdout and "canele" in run.stdout and "pick" in run.stdout
+    shown = command[command.index("--object") + 1]
+    assert "Meshcat: http" in run.stdout and shown in run.stdout and "pick" in run.stdout

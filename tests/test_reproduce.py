@@ -45,3 +45,7 @@ def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
     # Everything is complete: a rerun keeps it all.
     assert cli.main(args) == 0
     assert capsys.readouterr().out.count("complete, kept") == 5
+
+    # Another task's report over the same directory keeps this task's results in it.
+    assert cli.main(["reproduce", "--out", str(out), "--task", "drawer", "--stages", "report"]) == 0
+    assert "## pick_place" in (out / "results.md").read_text()

@@ -452,7 +452,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from biact_drake.reproduce import STAGES, ReproducePlan, reproduce
 
-    tasks = ("pick_place", "drawer") if args.task == "all" else (args.task,)
+    tasks = tuple(TASKS) if args.task == "all" else (args.task,)
     try:
         seeds = tuple(int(s) for s in _csv(args.seeds))
     except ValueError:

@@ -199,6 +199,11 @@ def check_cameras(policy, cameras: CameraConfig | None) -> CameraConfig:
 # --- planning ---------------------------------------------------------------------------------
 
 
+def _check_trial_count(trials: int) -> None:
+    if trials < 1:
+        raise EvaluationError(f"--trials must be >= 1, got {trials}")
+
+
 def plan_trials(
     task: str, objects: Sequence[str], trials: int, seed: int = 0, *, training_seeds: Sequence[int] = ()
 ) -> list[TrialJob]:
@@ -208,8 +213,7 @@ def plan_trials(
         check_objects(objects)
     except ValueError as error:
         raise EvaluationError(str(error)) from None
-    if trials < 1:
-        raise EvaluationError(f"--trials must be >= 1, got {trials}")
+    _check_trial_count(trials)
     if not 0 <= seed < 10000:
         raise EvaluationError(f"--seed must be in 0 … 9999, got {seed}")
     seeds = [EVAL_SEED_BASE + 100000 * seed + j for j in range(trials)]
@@ -228,8 +232,8 @@ def plan_replay(
 ) -> list[TrialJob]:
     """One trial per episode of ``directory``, on its own task, object and seed: every episode, or
     those of ``objects``, at most the first ``per_object`` of each."""
-    if per_object is not None and per_object < 1:
-        raise EvaluationError(f"--trials must be >= 1, got {per_object}")
+    if per_object is not None:
+        _check_trial_count(per_object)
     try:
         paths = list_episodes(directory)
     except FileNotFoundError as error:

@@ -36,7 +36,6 @@ import numpy as np
 from biact_drake.errors import UserError
 
 VARIANTS = {"bi_act": True, "no_force": False}  # variant -> use_force
-TASK_ORDER = ("pick_place", "drawer")
 VARIANT_LABELS = {"bi_act": "Bi-ACT", "no_force": "w/o force"}
 STAGES = ("collect", "train", "eval", "report")
 # The Bi-ACT paper's results (success %, total over the stages), Bi-ACT / w/o force.
@@ -63,7 +62,7 @@ class ReproducePlan:
     """What to run. Defaults: the paper's counts at the cpu policy config."""
 
     out: Path
-    tasks: tuple[str, ...] = TASK_ORDER
+    tasks: tuple[str, ...] = dc.field(default_factory=lambda: tuple(_task_names()))
     variants: tuple[str, ...] = ("bi_act", "no_force")
     seeds: tuple[int, ...] = (0, 1)
     # The drawer, as in the paper: Bi-ACT only, one training seed (w/o force if listed here).
@@ -236,7 +235,7 @@ def reproduce(plan: ReproducePlan, *, stages: Sequence[str] = STAGES, progress=p
         raise UserError(f"unknown stages {unknown}; the stages are {', '.join(STAGES)}")
     plan.out.mkdir(parents=True, exist_ok=True)
     timing_path = plan.out / "logs" / "stage_seconds.json"
-    timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+    timing = _read_timing(timing_path)
     work = [s for s in plan_stages(plan) if s.kind in stages]
     for k, stage in enumerate(work, 1):
         if stage.done():
@@ -247,7 +246,7 @@ def reproduce(plan: ReproducePlan, *, stages: Sequence[str] = STAGES, progress=p
         if not stage.done():
             raise ReproduceError(f"stage '{stage.name}' ended without completing; see {stage.log}")
         # Re-read first: another reproduce over the same directory (another task) may have added stages.
-        timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+        timing = _read_timing(timing_path)
         timing[stage.name] = timing.get(stage.name, 0.0) + seconds
         timing_path.parent.mkdir(parents=True, exist_ok=True)
         timing_path.write_text(json.dumps(timing, indent=1) + "\n")
@@ -256,6 +255,18 @@ def reproduce(plan: ReproducePlan, *, stages: Sequence[str] = STAGES, progress=p
     if summary:
         progress(f"report: {plan.out / 'results.md'}")
     return summary
+
+
+def _task_names() -> list[str]:
+    """Every task, in the tasks table's order (imported here: it loads Drake)."""
+    from biact_drake.tasks import TASKS
+
+    return list(TASKS)
+
+
+def _read_timing(path: Path) -> dict[str, float]:
+    """Stage name -> wall seconds so far, from ``DIR/logs/stage_seconds.json`` (empty if none yet)."""
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def _variant_results(out: Path, task: str) -> dict[str, list[dict]]:
@@ -287,7 +298,7 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
     one task's stages does not drop the other task's results from it."""
     lines = ["# Reproduction results", ""]
     summary = {"out": str(plan.out), "stage_seconds": timing, "tasks": {}}
-    for task in TASK_ORDER:
+    for task in _task_names():
         found = _variant_results(plan.out, task)
         if not found:
             continue

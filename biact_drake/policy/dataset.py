@@ -18,6 +18,7 @@ import h5py
 import numpy as np
 import torch
 
+from biact_drake.config import NUM_JOINTS
 from biact_drake.episodes import read_episode
 from biact_drake.errors import UserError
 from biact_drake.policy.config import PolicyConfig
@@ -225,8 +226,6 @@ def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.
 def augment_state(state: torch.Tensor, config: PolicyConfig, generator: torch.Generator) -> torch.Tensor:
     """Normalised states (B, D) with Gaussian noise of ``augment_state_noise`` on θ, ω and of
     ``augment_force_noise`` on τ (Bi-ACT's force input); unchanged when both are 0."""
-    from biact_drake.config import NUM_JOINTS
-
     if config.augment_state_noise == 0 and config.augment_force_noise == 0:
         return state
     scale = torch.full((state.shape[-1],), config.augment_state_noise)

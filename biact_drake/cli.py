@@ -10,6 +10,7 @@ from pathlib import Path
 from biact_drake.config import JOINT_NAMES, load_station_config
 from biact_drake.errors import UserError
 from biact_drake.tasks import TASKS
+from biact_drake.tasks.pick_place import GRASP_OPENINGS
 from biact_drake.teleop import SCENARIOS
 
 
@@ -252,7 +253,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
     default_objects = DEFAULT_OBJECT if args.task == "drawer" else ",".join(TRAINED_OBJECTS)
     objects = [name.strip() for name in (args.objects or default_objects).split(",") if name.strip()]
     try:
-        jobs = plan_collection(args.task, objects, args.episodes, args.out, args.seed)
+        jobs = plan_collection(args.task, objects, args.episodes, args.out, args.seed, args.grasp_opening)
     except ValueError as error:
         print(f"biact-drake collect: {error}", file=sys.stderr)
         return 2
@@ -467,6 +468,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         drawer_variants=tuple(_csv(args.drawer_variants)),
         config=args.config,
         episodes=args.episodes,
+        grasp_opening=args.grasp_opening,
         trials=trials,
         objects=objects,
         steps=args.steps,
@@ -581,6 +583,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--camera-size", type=_parse_image_size, default=None, help="camera HxW (default: CameraConfig's 360x640)"
     )
     collect.add_argument("--seed", type=int, default=0)
+    collect.add_argument(
+        "--grasp-opening",
+        choices=GRASP_OPENINGS,
+        default="fitted",
+        help="how the scripted operator opens the gripper before a grasp: fitted to the object (default) | full",
+    )
     collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     collect.add_argument("--json", action="store_true")
     collect.set_defaults(func=cmd_collect)
@@ -685,6 +693,12 @@ def build_parser() -> argparse.ArgumentParser:
     repro.add_argument("--seeds", default="0,1", help="training seeds per pick-and-place variant (default: 0,1)")
     repro.add_argument("--config", default="cpu", help="policy config: cpu | paper | a YAML file (default: cpu)")
     repro.add_argument("--episodes", type=int, default=50, help="demonstrations per task (default: 50)")
+    repro.add_argument(
+        "--grasp-opening",
+        choices=GRASP_OPENINGS,
+        default="fitted",
+        help="how the scripted operator opens the gripper before a grasp: fitted to the object (default) | full",
+    )
     repro.add_argument("--trials", type=int, default=10, help="pick-and-place trials per object (default: 10)")
     repro.add_argument("--drawer-trials", type=int, default=5, help="drawer trials (default: 5)")
     repro.add_argument("--objects", default=None, help="pick-and-place objects evaluated (default: all nine)")

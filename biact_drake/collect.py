@@ -16,7 +16,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_dump_typed
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import EpisodeFormatError, open_episode, write_episode
@@ -24,7 +24,7 @@ from biact_drake.errors import UserError
 from biact_drake.tasks import get_task
 from biact_drake.tasks.drawer import STAGES as DRAWER_STAGES
 from biact_drake.tasks.objects import check_objects
-from biact_drake.tasks.pick_place import STAGES
+from biact_drake.tasks.pick_place import STAGES, check_grasp_opening
 
 
 @dc.dataclass(frozen=True)
@@ -34,6 +34,7 @@ class EpisodeJob:
     object_name: str
     seed: int
     path: Path
+    grasp_opening: str = "fitted"  # how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS)
 
 
 @dc.dataclass
@@ -53,15 +54,19 @@ class EpisodeSummary:
         return cls(job.index, job.object_name, 0, 0.0, {}, 0.0, new=False, error=message)
 
 
-def plan_collection(task: str, objects: Sequence[str], episodes: int, out: Path, seed: int = 0) -> list[EpisodeJob]:
+def plan_collection(
+    task: str, objects: Sequence[str], episodes: int, out: Path, seed: int = 0, grasp_opening: str = "fitted"
+) -> list[EpisodeJob]:
     get_task(task)
     check_objects(objects)
+    check_grasp_opening(grasp_opening)
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     jobs = []
     for i in range(episodes):
         name = objects[i % len(objects)]
-        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, Path(out) / f"episode_{i:03d}_{name}.hdf5"))
+        path = Path(out) / f"episode_{i:03d}_{name}.hdf5"
+        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening))
     return jobs
 
 
@@ -75,11 +80,37 @@ def job_attributes(job: EpisodeJob, config: StationConfig, cameras: CameraConfig
         "task": job.task,
         "object": job.object_name,
         "seed": job.seed,
+        "grasp_opening": job.grasp_opening,
         "record_rate_hz": recorder.record_rate_hz,
         "force_filter_cutoff_hz": recorder.force_filter_cutoff_hz,
         "station_config": yaml_dump_typed(config),
         "camera_config": yaml_dump_typed(cameras),
     }
+
+
+# What an attribute means in an episode recorded before the attribute existed.
+ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted"}
+
+
+def _canonical_config(schema, text):
+    """A recorded config YAML as the current code reads it, with its defaults filled in.
+
+    A field added after an episode was recorded takes its default, which keeps the old behaviour
+    (e.g. ``controller.communication_delay: 0``), so it does not make that episode foreign;
+    Meshcat's view changes nothing recorded and is not compared. Text that no longer loads
+    (a field removed or renamed) stays as it is, and so differs.
+    """
+    try:
+        config = yaml_load_typed(schema=schema, data=text)
+    except Exception:
+        return text
+    if isinstance(config, StationConfig):
+        default = StationConfig()
+        config.view_position, config.view_target = default.view_position, default.view_target
+    return yaml_dump_typed(config)
+
+
+_COMPARED_AS = {"station_config": StationConfig, "camera_config": CameraConfig}
 
 
 def existing_summary(job: EpisodeJob, expected: dict | None = None) -> EpisodeSummary | None:
@@ -98,7 +129,9 @@ def existing_summary(job: EpisodeJob, expected: dict | None = None) -> EpisodeSu
     except (EpisodeFormatError, OSError, KeyError):
         return None
     for key, value in (expected or {}).items():
-        found = attrs.get(key)
+        found = attrs.get(key, ATTRIBUTE_DEFAULTS.get(key))
+        if key in _COMPARED_AS and isinstance(found, str) and isinstance(value, str):
+            found, value = (_canonical_config(_COMPARED_AS[key], text) for text in (found, value))
         if found != value:
             differ = _first_difference(found, value)
             raise CollectionMismatchError(
@@ -131,7 +164,14 @@ def _record(args: tuple[EpisodeJob, StationConfig, CameraConfig, RecorderConfig]
 
     start = time.perf_counter()
     demo = run_demonstration(
-        job.task, job.object_name, job.seed, config, record=True, cameras=cameras, recorder=recorder
+        job.task,
+        job.object_name,
+        job.seed,
+        config,
+        record=True,
+        cameras=cameras,
+        recorder=recorder,
+        grasp_opening=job.grasp_opening,
     )
     write_episode(job.path, demo.episode)
     return EpisodeSummary(

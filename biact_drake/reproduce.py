@@ -70,6 +70,7 @@ class ReproducePlan:
     drawer_seeds: tuple[int, ...] = (0,)
     config: str = "cpu"
     episodes: int = 50
+    grasp_opening: str = "fitted"  # how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS)
     trials: dict[str, int] = dc.field(default_factory=lambda: {"pick_place": 10, "drawer": 5})
     objects: dict[str, list[str]] | None = None  # task -> evaluated objects (default: nine / the drawer's)
     steps: int | None = None  # override the config's training steps
@@ -164,14 +165,15 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
     for task in plan.tasks:
         spec = get_task(task)
         data = plan.out / "data" / task
-        jobs = plan_collection(task, list(spec.default_objects), plan.episodes, data)
+        jobs = plan_collection(task, list(spec.default_objects), plan.episodes, data, grasp_opening=plan.grasp_opening)
 
         def collected(jobs=jobs):
             attrs = [job_attributes(job, StationConfig(), cameras, RecorderConfig()) for job in jobs]
             return all(existing_summary(job, a) is not None for job, a in zip(jobs, attrs, strict=True))
 
         command = _cli("collect", "--task", task, "--episodes", str(plan.episodes), "--out", str(data))
-        command += ["--workers", str(plan.workers), "--camera-size", size, "--json"]
+        command += ["--workers", str(plan.workers), "--camera-size", size, "--grasp-opening", plan.grasp_opening]
+        command.append("--json")
         stages.append(Stage("collect", f"collect {task}", command, collected, logs / f"collect_{task}.log"))
     for task in plan.tasks:
         for variant, seed in plan.runs(task):

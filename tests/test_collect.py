@@ -85,6 +85,37 @@ def test_a_kept_file_must_belong_to_this_collection(collection):
     assert [j.path for j in drawer_jobs] == [j.path for j in jobs]
     with pytest.raises(CollectionMismatchError, match="task is 'pick_place', this job's 'drawer'"):
         list(collect(drawer_jobs, StationConfig(), CAMERAS))
+    full = plan_collection("pick_place", ["softball", "foam_ball"], 2, out, grasp_opening="full")
+    with pytest.raises(CollectionMismatchError, match="grasp_opening is 'fitted', this job's 'full'"):
+        list(collect(full, StationConfig(), CAMERAS))
+
+
+def test_files_recorded_before_a_config_field_existed_are_kept(collection, tmp_path):
+    """A field added later with the old behaviour as its default, or Meshcat's view, keeps a file;
+    a changed control gain does not."""
+    import shutil
+
+    import h5py
+    import yaml
+    from pydrake.common.yaml import yaml_dump
+
+    from biact_drake.collect import CollectionMismatchError, existing_summary, job_attributes
+    from biact_drake.config import RecorderConfig
+
+    _, jobs, _ = collection
+    job = dc.replace(jobs[0], path=tmp_path / jobs[0].path.name)
+    shutil.copy(jobs[0].path, job.path)
+    with h5py.File(job.path, "a") as f:
+        old = yaml.safe_load(f.attrs["station_config"])
+        del old["controller"]["communication_delay"], old["view_position"]
+        f.attrs["station_config"] = yaml_dump(old)
+        del f.attrs["grasp_opening"]  # recorded before the option existed: fitted
+    config = StationConfig()
+    config.view_target = [0.0, 0.0, 0.0]
+    assert existing_summary(job, job_attributes(job, config, CAMERAS, RecorderConfig())) is not None
+    config.controller.position_gain = [300.0] * 5
+    with pytest.raises(CollectionMismatchError, match=r"position_gain: \[400.0.*this job's 'position_gain: \[300.0"):
+        existing_summary(job, job_attributes(job, config, CAMERAS, RecorderConfig()))
 
 
 def test_training_refuses_a_folder_that_mixes_tasks_or_image_sizes(collection, tmp_path):

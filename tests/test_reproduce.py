@@ -49,3 +49,13 @@ def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
     # Another task's report over the same directory keeps this task's results in it.
     assert cli.main(["reproduce", "--out", str(out), "--task", "drawer", "--stages", "report"]) == 0
     assert "## pick_place" in (out / "results.md").read_text()
+
+
+def test_the_grasp_opening_reaches_the_collection_and_its_completeness_check(tmp_path):
+    """A reproduction with the full opening collects with it, and does not count a fitted collection as done."""
+    from biact_drake.reproduce import ReproducePlan, plan_stages
+
+    plan = ReproducePlan(out=tmp_path, tasks=("pick_place",), episodes=1, grasp_opening="full")
+    (collect,) = [stage for stage in plan_stages(plan) if stage.kind == "collect"]
+    assert collect.command[collect.command.index("--grasp-opening") + 1] == "full"
+    assert not collect.done()

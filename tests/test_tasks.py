@@ -143,3 +143,32 @@ def _slide_index() -> int:
     builder = DiagramBuilder()
     plant, _, _ = AddStationPlant(builder, StationConfig(), drawer_scene("foam_ball"))
     return plant.GetJointByName("slide").position_start()
+
+
+def test_the_full_grasp_opening_changes_only_the_gripper_opening():
+    """Same seed, same object pose, timing and arm path; the gripper opens all the way for every object."""
+    from biact_drake.tasks import get_task
+    from biact_drake.tasks.kinematics import GRIPPER_MAX
+
+    home = np.asarray(StationConfig().initial_positions)
+    for task, name in (("pick_place", "foam_ball"), ("pick_place", "honey_bottle"), ("drawer", "foam_ball")):
+        make_plan = get_task(task).make_plan
+        fitted, full = (make_plan(name, 5, home, grasp_opening=opening) for opening in ("fitted", "full"))
+        assert full.object_pose.IsExactlyEqualTo(fitted.object_pose)
+        np.testing.assert_array_equal(full.arm.times, fitted.arm.times)
+        np.testing.assert_array_equal(full.arm.positions[:, :4], fitted.arm.positions[:, :4])
+        object_grasp = -1 if task == "pick_place" else 1
+        assert fitted.grasps[object_grasp].gripper_open < GRIPPER_MAX - 0.5
+        assert full.grasps[object_grasp].gripper_open == GRIPPER_MAX
+        assert full.grasps[0].grip_torque == fitted.grasps[0].grip_torque
+    with pytest.raises(ValueError, match="unknown grasp opening 'wide'; choose one of fitted, full"):
+        get_task("pick_place").make_plan("softball", 0, home, grasp_opening="wide")
+
+
+def test_demonstrations_with_the_full_opening_succeed_within_the_papers_durations():
+    from biact_drake.tasks.demonstration import run_demonstration
+
+    for name in TRAINED_OBJECTS:
+        demo = run_demonstration("pick_place", name, seed=3, grasp_opening="full")
+        assert demo.stages == {"pick": True, "move": True, "place": True}, (name, demo.stages)
+        assert DURATION_RANGE[0] <= demo.duration <= DURATION_RANGE[1]

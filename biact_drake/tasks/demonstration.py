@@ -50,10 +50,12 @@ def run_demonstration(
     recorder: RecorderConfig | None = None,
     meshcat=None,
     plan: GraspPlan | None = None,
+    grasp_opening: str = "fitted",
 ) -> Demonstration:
     """One scripted demonstration of ``task``, judged from the simulator's state.
 
-    ``plan`` replaces the task's scripted plan for ``seed`` (e.g. one that over-opens the drawer).
+    ``plan`` replaces the task's scripted plan for ``seed`` (e.g. one that over-opens the drawer);
+    ``grasp_opening`` is how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS).
 
     With ``record``, the demonstration is also recorded with both cameras (``cameras``, the
     paper's 360×640 by default) and returned as ``.episode``, whose attributes carry the task,
@@ -62,7 +64,8 @@ def run_demonstration(
     config = config or StationConfig()
     spec = get_task(task)
     object_name = object_name or spec.default_objects[0]
-    plan = plan or spec.make_plan(object_name, seed, np.asarray(config.initial_positions, dtype=float))
+    home = np.asarray(config.initial_positions, dtype=float)
+    plan = plan or spec.make_plan(object_name, seed, home, grasp_opening=grasp_opening)
     scene, scene_forces = spec.make_scene(object_name, plan.object_pose), spec.scene_forces
     if record and cameras is None:
         cameras = CameraConfig()
@@ -100,6 +103,7 @@ def run_demonstration(
     episode = None
     if episode_recorder is not None:
         attrs = {"task": task, "object": object_name, "seed": seed, "duration_s": duration}
+        attrs["grasp_opening"] = grasp_opening
         attrs.update({f"success_{stage}": ok for stage, ok in stages.items()})
         episode = episode_recorder.episode(attrs)
     return Demonstration(task, object_name, seed, duration, stages, times, positions, signals, wall, episode)

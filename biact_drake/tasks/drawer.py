@@ -26,7 +26,9 @@ from biact_drake.tasks.pick_place import (
     PAD_HALF_LENGTH,
     STAND_XY,
     add_object_on_stand,
+    check_grasp_opening,
     closing_rate_for,
+    opening_for,
     rest_height_on_stand,
 )
 
@@ -121,11 +123,16 @@ def handle_grip_x(opening: float) -> float:
     return handle_x(opening) - GRIP_FROM_MIDDLE
 
 
-def make_drawer_plan(object_name: str, seed: int, home, *, opening: float | None = None) -> GraspPlan:
+def make_drawer_plan(
+    object_name: str, seed: int, home, *, opening: float | None = None, grasp_opening: str = "fitted"
+) -> GraspPlan:
     """A put-in-drawer demonstration with human-like variation (timing, opening, paths, grips).
 
     ``opening`` overrides how far the operator pulls the drawer out (m), e.g. past the derail point.
+    ``grasp_opening`` is how the gripper opens for the object (pick_place.GRASP_OPENINGS; the
+    handle, the same in every episode, is always gripped fitted).
     """
+    check_grasp_opening(grasp_opening)
     spec = OBJECTS[object_name]
     rng = np.random.default_rng(seed)
     home = np.asarray(home, dtype=float)
@@ -139,7 +146,7 @@ def make_drawer_plan(object_name: str, seed: int, home, *, opening: float | None
     sampled_opening = MARKER_OPENING + rng.uniform(-0.004, 0.006)
     opening = sampled_opening if opening is None else opening
     handle_open = gripper_angle_for_gap(HANDLE_WIDTH + rng.uniform(0.010, 0.014))
-    object_open = gripper_angle_for_gap(spec.diameter + rng.uniform(0.010, 0.014))
+    object_open = opening_for(grasp_opening, spec.diameter + rng.uniform(0.010, 0.014))
     object_xy = STAND_XY + rng.uniform(-0.002, 0.002, size=2)
     object_pose = RigidTransform(
         RollPitchYaw(0, 0, rng.uniform(-np.pi, np.pi)), [*object_xy, rest_height_on_stand(spec) + 0.001]

@@ -22,7 +22,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from biact_drake.operator import WaypointPlan
 from biact_drake.resources import model_url
 from biact_drake.tasks.grasping import Grasp, GraspPlan
-from biact_drake.tasks.kinematics import gripper_angle_for_gap, reachable_ik
+from biact_drake.tasks.kinematics import GRIPPER_MAX, gripper_angle_for_gap, reachable_ik
 from biact_drake.tasks.objects import OBJECTS, ObjectSpec, add_object, set_default_object_pose
 
 STAND_XY = np.array([0.13, -0.1425])
@@ -76,8 +76,13 @@ def add_object_on_stand(plant: MultibodyPlant, parser: Parser, object_name: str,
     set_default_object_pose(plant, object_name, X_WO)
 
 
-def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
-    """A demonstration with human-like variation: timing, path, grip and object pose."""
+def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: str = "fitted") -> GraspPlan:
+    """A demonstration with human-like variation: timing, path, grip and object pose.
+
+    ``grasp_opening`` is how the operator opens the gripper before the grasp (see
+    :data:`GRASP_OPENINGS`); the object's pose, timing and path for a seed are the same either way.
+    """
+    check_grasp_opening(grasp_opening)
     spec = OBJECTS[object_name]
     rng = np.random.default_rng(seed)
     home = np.asarray(home, dtype=float)
@@ -98,7 +103,7 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
     top_above_grip = (spec.height / 2 if spec.shape == "cylinder" else spec.diameter / 2) - grasp_offset(spec)
     hover = top_above_grip + PAD_HALF_LENGTH + rng.uniform(0.012, 0.032)
     lift = rng.uniform(0.05, 0.07)
-    gripper_open = gripper_angle_for_gap(spec.diameter + rng.uniform(0.010, 0.014))
+    gripper_open = opening_for(grasp_opening, spec.diameter + rng.uniform(0.010, 0.014))
     place_xy = CIRCLE_XY + rng.uniform(-0.004, 0.004, size=2)
     # After the release the pads rise 2-3 cm clear of the placed object's top before the arm swings
     # home: lower, the swing's fingers can brush the object (a 66 mm softball) off its place.
@@ -132,6 +137,24 @@ def make_pick_place_plan(object_name: str, seed: int, home) -> GraspPlan:
         grip_torque=float(rng.uniform(0.06, 0.08)),
     )
     return GraspPlan(arm, (grasp,), float(times[-1]), object_name, object_pose)
+
+
+# How the scripted operator opens the gripper before a grasp:
+# - "fitted": to the object's width plus 10-14 mm, as a person who sizes the grasp by eye
+#   (the foam ball 1.6 rad, the softball 2.75 rad: the demonstrations hold two openings);
+# - "full": all the way (GRIPPER_MAX) for every object; the grip then closes until it is felt,
+#   so the opening says nothing about the object and the contact torque says when to stop.
+GRASP_OPENINGS = ("fitted", "full")
+
+
+def check_grasp_opening(grasp_opening: str) -> None:
+    if grasp_opening not in GRASP_OPENINGS:
+        raise ValueError(f"unknown grasp opening {grasp_opening!r}; choose one of {', '.join(GRASP_OPENINGS)}")
+
+
+def opening_for(grasp_opening: str, fitted_gap: float) -> float:
+    """The gripper angle the operator opens to before a grasp whose fitted gap is ``fitted_gap`` (m)."""
+    return GRIPPER_MAX if grasp_opening == "full" else gripper_angle_for_gap(fitted_gap)
 
 
 def closing_rate_for(gripper_open: float, width: float) -> float:

@@ -306,6 +306,9 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
             continue
         task_summary = {}
         lines += [f"## {task}", ""]
+        demonstrations = _describe_demonstrations(plan.out / "data" / task)
+        if demonstrations:
+            lines += [demonstrations, ""]
         means = {variant: _mean_rates(payloads) for variant, payloads in found.items()}
         stages = list(next(iter(found.values()))[0]["summary"]["success"])
         header = "| object | " + " | ".join(f"{VARIANT_LABELS[v]} {s}" for v in means for s in stages)
@@ -346,6 +349,29 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
     (plan.out / "results.md").write_text("\n".join(lines) + "\n")
     (plan.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _describe_demonstrations(data: Path) -> str | None:
+    """One line on the task's demonstrations (count, objects, the operator's grasp opening), from the files."""
+    from biact_drake.collect import ATTRIBUTE_DEFAULTS
+    from biact_drake.episodes import EpisodeFormatError, open_episode
+
+    openings, objects = set(), set()
+    files = sorted(data.glob("*.hdf5"))
+    for path in files:
+        try:
+            with open_episode(path) as f:
+                attrs = {key: f.attrs.get(key, ATTRIBUTE_DEFAULTS.get(key)) for key in ("object", "grasp_opening")}
+        except (EpisodeFormatError, OSError):
+            continue
+        objects.add(str(attrs["object"]))
+        openings.add(str(attrs["grasp_opening"]))
+    if not objects:
+        return None
+    return (
+        f"Demonstrations: {len(files)} episodes in {data} ({', '.join(sorted(objects))}), "
+        f"grasp opening {' and '.join(sorted(openings))}."
+    )
 
 
 def _report_figure(means: dict, task: str):

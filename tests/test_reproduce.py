@@ -38,7 +38,9 @@ def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
         assert (out / "logs" / f"train_{run}.log").is_file() and (out / "logs" / f"eval_{run}.log").is_file()
         by_object = summary["tasks"]["pick_place"][variant]["mean_by_object"]
         assert set(by_object) == {"softball", "canele"}
-    assert (out / "results.md").read_text().count("paper Bi-ACT / w/o force") == 1
+    report = (out / "results.md").read_text()
+    assert report.count("paper Bi-ACT / w/o force") == 1
+    assert "Demonstrations: 2 episodes in" in report and "(foam_ball, softball), grasp opening fitted." in report
     assert (out / "results_pick_place.png").is_file() and (out / "summary.json").is_file()
     assert set(summary["stage_seconds"]) >= {"train pick_place_bi_act_s0", "eval pick_place_no_force_s0"}
 

@@ -16,6 +16,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
+import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
@@ -100,9 +101,11 @@ def _canonical_config(schema, text):
     Meshcat's view changes nothing recorded and is not compared. Text that no longer loads
     (a field removed or renamed) stays as it is, and so differs.
     """
+    if not text.strip():
+        return text
     try:
         config = yaml_load_typed(schema=schema, data=text)
-    except Exception:
+    except (RuntimeError, yaml.YAMLError):  # an unknown field, a wrong type, or not YAML at all
         return text
     if isinstance(config, StationConfig):
         default = StationConfig()

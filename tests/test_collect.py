@@ -116,6 +116,10 @@ def test_files_recorded_before_a_config_field_existed_are_kept(collection, tmp_p
     config.controller.position_gain = [300.0] * 5
     with pytest.raises(CollectionMismatchError, match=r"position_gain: \[400.0.*this job's 'position_gain: \[300.0"):
         existing_summary(job, job_attributes(job, config, CAMERAS, RecorderConfig()))
+    with h5py.File(job.path, "a") as f:
+        f.attrs["station_config"] = "time_step: [0.001"  # not YAML: foreign, never a crash
+    with pytest.raises(CollectionMismatchError, match="station_config is 'time_step"):
+        existing_summary(job, job_attributes(job, StationConfig(), CAMERAS, RecorderConfig()))
 
 
 def test_training_refuses_a_folder_that_mixes_tasks_or_image_sizes(collection, tmp_path):

@@ -535,6 +535,15 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_grasp_opening(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--grasp-opening",
+        choices=GRASP_OPENINGS,
+        default="fitted",
+        help="how the scripted operator opens the gripper before a grasp: fitted to the object (default) | full",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="biact-drake", description="A simulated Bi-ACT lab in Drake.")
     subparsers = parser.add_subparsers(dest="command", required=True)
@@ -583,12 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--camera-size", type=_parse_image_size, default=None, help="camera HxW (default: CameraConfig's 360x640)"
     )
     collect.add_argument("--seed", type=int, default=0)
-    collect.add_argument(
-        "--grasp-opening",
-        choices=GRASP_OPENINGS,
-        default="fitted",
-        help="how the scripted operator opens the gripper before a grasp: fitted to the object (default) | full",
-    )
+    _add_grasp_opening(collect)
     collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     collect.add_argument("--json", action="store_true")
     collect.set_defaults(func=cmd_collect)
@@ -693,12 +697,7 @@ def build_parser() -> argparse.ArgumentParser:
     repro.add_argument("--seeds", default="0,1", help="training seeds per pick-and-place variant (default: 0,1)")
     repro.add_argument("--config", default="cpu", help="policy config: cpu | paper | a YAML file (default: cpu)")
     repro.add_argument("--episodes", type=int, default=50, help="demonstrations per task (default: 50)")
-    repro.add_argument(
-        "--grasp-opening",
-        choices=GRASP_OPENINGS,
-        default="fitted",
-        help="how the scripted operator opens the gripper before a grasp: fitted to the object (default) | full",
-    )
+    _add_grasp_opening(repro)
     repro.add_argument("--trials", type=int, default=10, help="pick-and-place trials per object (default: 10)")
     repro.add_argument("--drawer-trials", type=int, default=5, help="drawer trials (default: 5)")
     repro.add_argument("--objects", default=None, help="pick-and-place objects evaluated (default: all nine)")

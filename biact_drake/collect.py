@@ -20,7 +20,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
-from biact_drake.episodes import EpisodeFormatError, open_episode, write_episode
+from biact_drake.episodes import ATTRIBUTE_DEFAULTS, EpisodeFormatError, open_episode, write_episode
 from biact_drake.errors import UserError
 from biact_drake.tasks import get_task
 from biact_drake.tasks.drawer import STAGES as DRAWER_STAGES
@@ -89,31 +89,32 @@ def job_attributes(job: EpisodeJob, config: StationConfig, cameras: CameraConfig
     }
 
 
-# What an attribute means in an episode recorded before the attribute existed.
-ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted"}
+# Config attributes compared as configs: attribute -> (schema, fields not compared). Meshcat's
+# view changes nothing recorded.
+_COMPARED_AS = {
+    "station_config": (StationConfig, ("view_position", "view_target")),
+    "camera_config": (CameraConfig, ()),
+}
 
 
-def _canonical_config(schema, text):
-    """A recorded config YAML as the current code reads it, with its defaults filled in.
+def _canonical_config(key: str, text: str) -> str:
+    """A recorded config YAML (attribute ``key``) as the current code reads it, defaults filled in.
 
     A field added after an episode was recorded takes its default, which keeps the old behaviour
-    (e.g. ``controller.communication_delay: 0``), so it does not make that episode foreign;
-    Meshcat's view changes nothing recorded and is not compared. Text that no longer loads
-    (a field removed or renamed) stays as it is, and so differs.
+    (e.g. ``controller.communication_delay: 0``), so it does not make that episode foreign; the
+    fields not compared take their defaults too. Text that no longer loads (a field removed or
+    renamed, not YAML) stays as it is, and so differs.
     """
+    schema, ignored = _COMPARED_AS[key]
     if not text.strip():
         return text
     try:
         config = yaml_load_typed(schema=schema, data=text)
     except (RuntimeError, yaml.YAMLError):  # an unknown field, a wrong type, or not YAML at all
         return text
-    if isinstance(config, StationConfig):
-        default = StationConfig()
-        config.view_position, config.view_target = default.view_position, default.view_target
+    default = schema()
+    config = dc.replace(config, **{name: getattr(default, name) for name in ignored})
     return yaml_dump_typed(config)
-
-
-_COMPARED_AS = {"station_config": StationConfig, "camera_config": CameraConfig}
 
 
 def existing_summary(job: EpisodeJob, expected: dict | None = None) -> EpisodeSummary | None:
@@ -134,7 +135,7 @@ def existing_summary(job: EpisodeJob, expected: dict | None = None) -> EpisodeSu
     for key, value in (expected or {}).items():
         found = attrs.get(key, ATTRIBUTE_DEFAULTS.get(key))
         if key in _COMPARED_AS and isinstance(found, str) and isinstance(value, str):
-            found, value = (_canonical_config(_COMPARED_AS[key], text) for text in (found, value))
+            found, value = (_canonical_config(key, text) for text in (found, value))
         if found != value:
             differ = _first_difference(found, value)
             raise CollectionMismatchError(

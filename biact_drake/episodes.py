@@ -45,6 +45,8 @@ EPISODE_SUFFIX = ".hdf5"
 REQUIRED_ATTRS = ("schema_version", "task", "object", "seed", "control_rate_hz", "record_rate_hz")
 _ARM_KEYS = ("qpos", "qvel", "effort")
 PLANT_POSITIONS = "sim/plant_positions"
+# What an optional attribute means in an episode recorded before the attribute existed.
+ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted"}
 
 
 class EpisodeFormatError(UserError, ValueError):

@@ -172,8 +172,8 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
             return all(existing_summary(job, a) is not None for job, a in zip(jobs, attrs, strict=True))
 
         command = _cli("collect", "--task", task, "--episodes", str(plan.episodes), "--out", str(data))
-        command += ["--workers", str(plan.workers), "--camera-size", size, "--grasp-opening", plan.grasp_opening]
-        command.append("--json")
+        command += ["--workers", str(plan.workers), "--camera-size", size]
+        command += ["--grasp-opening", plan.grasp_opening, "--json"]
         stages.append(Stage("collect", f"collect {task}", command, collected, logs / f"collect_{task}.log"))
     for task in plan.tasks:
         for variant, seed in plan.runs(task):
@@ -352,25 +352,19 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
 
 
 def _describe_demonstrations(data: Path) -> str | None:
-    """One line on the task's demonstrations (count, objects, the operator's grasp opening), from the files."""
-    from biact_drake.collect import ATTRIBUTE_DEFAULTS
-    from biact_drake.episodes import EpisodeFormatError, open_episode
+    """One line on the task's demonstrations (count, objects, the operator's grasp opening), from
+    the files; None where there are none to describe (not collected, or not one collection)."""
+    from biact_drake.episodes import EpisodeFormatError, list_episodes
+    from biact_drake.policy.dataset import describe_episodes
 
-    openings, objects = set(), set()
-    files = sorted(data.glob("*.hdf5"))
-    for path in files:
-        try:
-            with open_episode(path) as f:
-                attrs = {key: f.attrs.get(key, ATTRIBUTE_DEFAULTS.get(key)) for key in ("object", "grasp_opening")}
-        except (EpisodeFormatError, OSError):
-            continue
-        objects.add(str(attrs["object"]))
-        openings.add(str(attrs["grasp_opening"]))
-    if not objects:
+    try:
+        described = describe_episodes(list_episodes(data))
+    except (FileNotFoundError, ValueError, EpisodeFormatError, OSError):  # none, mixed, unreadable
         return None
+    openings = sorted({episode["grasp_opening"] for episode in described["episodes"]})
     return (
-        f"Demonstrations: {len(files)} episodes in {data} ({', '.join(sorted(objects))}), "
-        f"grasp opening {' and '.join(sorted(openings))}."
+        f"Demonstrations: {len(described['episodes'])} episodes in {data} ({', '.join(described['objects'])}), "
+        f"grasp opening {' and '.join(openings)}."
     )
 
 

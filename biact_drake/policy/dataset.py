@@ -67,13 +67,14 @@ UNIFORM_ATTRS = ("task", "record_rate_hz", "force_filter_cutoff_hz", "camera_con
 def describe_episodes(paths: Sequence[str | Path]) -> dict:
     """What a set of episode files holds, checked to be one task recorded one way.
 
-    Returns the task, the sorted objects, each episode's (name, object, seed), the image size per
+    Returns the task, the sorted objects, each episode's (name, object, seed, the scripted
+    operator's grasp opening), the image size per
     camera and the common attributes of :data:`UNIFORM_ATTRS`: what a checkpoint records of its
     training data, so that a policy is evaluated on the task, cameras and signals it learned from.
     Raises :class:`MixedEpisodesError` naming the first file that differs (another task, image
     size, camera or station config, record rate or force filter).
     """
-    from biact_drake.episodes import CAMERA_NAMES, open_episode
+    from biact_drake.episodes import ATTRIBUTE_DEFAULTS, CAMERA_NAMES, open_episode
 
     if not paths:
         raise ValueError("no episodes to describe")
@@ -84,7 +85,15 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
         with open_episode(path) as f:
             attrs = {key: _attr(f.attrs, key) for key in UNIFORM_ATTRS}
             attrs["image_size"] = {name: list(f[f"observations/images/{name}"].shape[1:3]) for name in CAMERA_NAMES}
-            episodes.append({"name": path.name, "object": str(f.attrs["object"]), "seed": int(f.attrs["seed"])})
+            opening = _attr(f.attrs, "grasp_opening") or ATTRIBUTE_DEFAULTS["grasp_opening"]
+            episodes.append(
+                {
+                    "name": path.name,
+                    "object": str(f.attrs["object"]),
+                    "seed": int(f.attrs["seed"]),
+                    "grasp_opening": opening,
+                }
+            )
         if reference is None:
             reference, first = attrs, path.name
             continue

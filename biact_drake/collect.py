@@ -16,11 +16,17 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
-import yaml
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed
 
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
-from biact_drake.episodes import ATTRIBUTE_DEFAULTS, EpisodeFormatError, open_episode, write_episode
+from biact_drake.episodes import (
+    ATTRIBUTE_DEFAULTS,
+    EpisodeFormatError,
+    comparable_attribute,
+    open_episode,
+    plain_attribute,
+    write_episode,
+)
 from biact_drake.errors import UserError
 from biact_drake.tasks import get_task
 from biact_drake.tasks.drawer import STAGES as DRAWER_STAGES
@@ -89,34 +95,6 @@ def job_attributes(job: EpisodeJob, config: StationConfig, cameras: CameraConfig
     }
 
 
-# Config attributes compared as configs: attribute -> (schema, fields not compared). Meshcat's
-# view changes nothing recorded.
-_COMPARED_AS = {
-    "station_config": (StationConfig, ("view_position", "view_target")),
-    "camera_config": (CameraConfig, ()),
-}
-
-
-def _canonical_config(key: str, text: str) -> str:
-    """A recorded config YAML (attribute ``key``) as the current code reads it, defaults filled in.
-
-    A field added after an episode was recorded takes its default, which keeps the old behaviour
-    (e.g. ``controller.communication_delay: 0``), so it does not make that episode foreign; the
-    fields not compared take their defaults too. Text that no longer loads (a field removed or
-    renamed, not YAML) stays as it is, and so differs.
-    """
-    schema, ignored = _COMPARED_AS[key]
-    if not text.strip():
-        return text
-    try:
-        config = yaml_load_typed(schema=schema, data=text)
-    except (RuntimeError, yaml.YAMLError):  # an unknown field, a wrong type, or not YAML at all
-        return text
-    default = schema()
-    config = dc.replace(config, **{name: getattr(default, name) for name in ignored})
-    return yaml_dump_typed(config)
-
-
 def existing_summary(job: EpisodeJob, expected: dict | None = None) -> EpisodeSummary | None:
     """The summary of a complete episode already at ``job.path``, or None if it must be (re)done.
 
@@ -128,14 +106,13 @@ def existing_summary(job: EpisodeJob, expected: dict | None = None) -> EpisodeSu
         return None
     try:
         with open_episode(job.path) as f:
-            attrs = {key: _plain(value) for key, value in f.attrs.items()}
+            attrs = {key: plain_attribute(value) for key, value in f.attrs.items()}
             steps = int(f["action"].shape[0])
     except (EpisodeFormatError, OSError, KeyError):
         return None
     for key, value in (expected or {}).items():
         found = attrs.get(key, ATTRIBUTE_DEFAULTS.get(key))
-        if key in _COMPARED_AS and isinstance(found, str) and isinstance(value, str):
-            found, value = (_canonical_config(key, text) for text in (found, value))
+        found, value = comparable_attribute(key, found), comparable_attribute(key, value)
         if found != value:
             differ = _first_difference(found, value)
             raise CollectionMismatchError(
@@ -145,12 +122,6 @@ def existing_summary(job: EpisodeJob, expected: dict | None = None) -> EpisodeSu
     stages = {key.removeprefix("success_"): bool(value) for key, value in attrs.items() if key.startswith("success_")}
     duration = float(attrs.get("duration_s", steps / float(attrs["record_rate_hz"])))
     return EpisodeSummary(job.index, job.object_name, steps, duration, stages, 0.0, new=False)
-
-
-def _plain(value):
-    if isinstance(value, bytes):
-        return value.decode()
-    return value.item() if isinstance(value, np.generic) else value
 
 
 def _first_difference(found, expected) -> tuple:

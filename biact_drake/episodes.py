@@ -30,9 +30,11 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import yaml
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from biact_drake.atomic import atomic_path
-from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, CameraConfig, StationConfig
 from biact_drake.errors import UserError
 
 SCHEMA_VERSION = 1
@@ -47,6 +49,41 @@ _ARM_KEYS = ("qpos", "qvel", "effort")
 PLANT_POSITIONS = "sim/plant_positions"
 # What an optional attribute means in an episode recorded before the attribute existed.
 ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted"}
+# Config attributes compared as configs: attribute -> (schema, fields not compared). Meshcat's
+# view changes nothing recorded.
+_COMPARED_AS_CONFIGS = {
+    "station_config": (StationConfig, ("view_position", "view_target")),
+    "camera_config": (CameraConfig, ()),
+}
+
+
+def plain_attribute(value):
+    """An HDF5 attribute as a plain Python value (text for bytes, a scalar for a numpy scalar)."""
+    if isinstance(value, bytes):
+        return value.decode()
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def comparable_attribute(key: str, value):
+    """``value`` of attribute ``key`` in the form two recordings are compared in.
+
+    A recorded config YAML (``station_config``, ``camera_config``) is read as the current code
+    reads it, defaults filled in: a field added after an episode was recorded takes its default,
+    which keeps the old behaviour (e.g. ``controller.communication_delay: 0``), so it does not make
+    that episode differ; the fields not compared take their defaults too. Text that no longer
+    loads (a field removed or renamed, not YAML) stays as it is, and so differs. Other attributes
+    are returned as they are.
+    """
+    if key not in _COMPARED_AS_CONFIGS or not isinstance(value, str) or not value.strip():
+        return value
+    schema, ignored = _COMPARED_AS_CONFIGS[key]
+    try:
+        config = yaml_load_typed(schema=schema, data=value)
+    except (RuntimeError, yaml.YAMLError):  # an unknown field, a wrong type, or not YAML at all
+        return value
+    default = schema()
+    config = dc.replace(config, **{name: getattr(default, name) for name in ignored})
+    return yaml_dump_typed(config)
 
 
 class EpisodeFormatError(UserError, ValueError):

@@ -123,6 +123,10 @@ def _policy_config_file(plan: ReproducePlan, task: str, variant: str, seed: int)
     path = plan.out / "configs" / f"{run_name(task, variant, seed)}.yaml"
     config = load_policy_config(plan.config)
     config.use_force = VARIANTS[variant]
+    if not config.use_force:
+        # w/o force reads no τ, so noise on τ does not apply: a config with force noise gives
+        # the same w/o-force run as one without (and the same config file).
+        config.augment_force_noise = 0.0
     config.seed = seed
     if plan.steps is not None:
         config.steps = plan.steps

@@ -122,6 +122,33 @@ def test_files_recorded_before_a_config_field_existed_are_kept(collection, tmp_p
         existing_summary(job, job_attributes(job, StationConfig(), CAMERAS, RecorderConfig()))
 
 
+def test_training_compares_recorded_configs_as_the_collection_does(collection, tmp_path):
+    """A folder that mixes files recorded before and after a config field existed trains (the
+    collection keeps such files); one that mixes control gains does not."""
+    import shutil
+
+    import h5py
+    import yaml
+    from pydrake.common.yaml import yaml_dump
+
+    from biact_drake.policy.dataset import MixedEpisodesError, describe_episodes
+
+    _, jobs, _ = collection
+    for job in jobs:
+        shutil.copy(job.path, tmp_path / job.path.name)
+    paths = sorted(tmp_path.glob("*.hdf5"))
+    with h5py.File(paths[1], "a") as f:
+        old = yaml.safe_load(f.attrs["station_config"])
+        del old["controller"]["communication_delay"], old["view_position"]
+        f.attrs["station_config"] = yaml_dump(old)
+    assert describe_episodes(paths)["task"] == "pick_place"
+    with h5py.File(paths[1], "a") as f:
+        old["controller"]["position_gain"] = [300.0] * 5
+        f.attrs["station_config"] = yaml_dump(old)
+    with pytest.raises(MixedEpisodesError, match="mix station_config"):
+        describe_episodes(paths)
+
+
 def test_training_refuses_a_folder_that_mixes_tasks_or_image_sizes(collection, tmp_path):
     import shutil
 

@@ -194,3 +194,8 @@ def test_state_noise_goes_where_its_fields_say():
     assert torch.all(force_only[:, :10] == 0) and abs(force_only[:, 10:].std().item() - 0.5) < 0.05
     both = augment_state(state, tiny_config(augment_state_noise=0.2, augment_force_noise=0.5), generator)
     assert abs(both[:, :10].std().item() - 0.2) < 0.03
+    # A w/o-force state has no τ: force noise leaves it alone and draws nothing from the generator.
+    before = generator.get_state()
+    no_force = torch.zeros(256, 10)
+    assert augment_state(no_force, tiny_config(use_force=False, augment_force_noise=0.5), generator) is no_force
+    assert torch.equal(generator.get_state(), before)

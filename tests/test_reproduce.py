@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import yaml
 from policy_support import tiny_config
 
 from biact_drake import cli
+from biact_drake.errors import UserError
 
 
 def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
@@ -61,3 +63,21 @@ def test_the_grasp_opening_reaches_the_collection_and_its_completeness_check(tmp
     (collect,) = [stage for stage in plan_stages(plan) if stage.kind == "collect"]
     assert collect.command[collect.command.index("--grasp-opening") + 1] == "full"
     assert not collect.done()
+
+
+def test_force_noise_in_the_plan_config_is_bi_act_s_alone(tmp_path):
+    """The w/o-force run of a plan whose config adds force noise is the run without it (same
+    config file), so one config trains both variants of a recipe and resumes either."""
+    from biact_drake.policy.config import load_policy_config
+    from biact_drake.reproduce import ReproducePlan, plan_stages
+
+    noisy = tmp_path / "noisy.yaml"
+    noisy.write_text(yaml.safe_dump(tiny_config(augment_force_noise=0.5).to_dict()))
+    plain = tmp_path / "plain.yaml"
+    plain.write_text(yaml.safe_dump(tiny_config().to_dict()))
+    out = tmp_path / "repro"
+    plan_stages(ReproducePlan(out=out, tasks=("pick_place",), seeds=(0,), config=str(plain)))
+    plan_stages(ReproducePlan(out=out, tasks=("pick_place",), seeds=(0,), variants=("no_force",), config=str(noisy)))
+    assert load_policy_config(out / "configs" / "pick_place_no_force_s0.yaml").augment_force_noise == 0.0
+    with pytest.raises(UserError, match="pick_place_bi_act_s0.yaml differs"):
+        plan_stages(ReproducePlan(out=out, tasks=("pick_place",), seeds=(0,), config=str(noisy)))

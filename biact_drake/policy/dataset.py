@@ -74,7 +74,13 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
     Raises :class:`MixedEpisodesError` naming the first file that differs (another task, image
     size, camera or station config, record rate or force filter).
     """
-    from biact_drake.episodes import ATTRIBUTE_DEFAULTS, CAMERA_NAMES, open_episode
+    from biact_drake.episodes import (
+        ATTRIBUTE_DEFAULTS,
+        CAMERA_NAMES,
+        comparable_attribute,
+        open_episode,
+        plain_attribute,
+    )
 
     if not paths:
         raise ValueError("no episodes to describe")
@@ -83,9 +89,9 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
     for path in paths:
         path = Path(path)
         with open_episode(path) as f:
-            attrs = {key: _attr(f.attrs, key) for key in UNIFORM_ATTRS}
+            attrs = {key: plain_attribute(f.attrs.get(key)) for key in UNIFORM_ATTRS}
             attrs["image_size"] = {name: list(f[f"observations/images/{name}"].shape[1:3]) for name in CAMERA_NAMES}
-            opening = _attr(f.attrs, "grasp_opening") or ATTRIBUTE_DEFAULTS["grasp_opening"]
+            opening = plain_attribute(f.attrs.get("grasp_opening")) or ATTRIBUTE_DEFAULTS["grasp_opening"]
             episodes.append(
                 {
                     "name": path.name,
@@ -96,9 +102,11 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
             )
         if reference is None:
             reference, first = attrs, path.name
+            compared = {key: comparable_attribute(key, value) for key, value in attrs.items()}
             continue
         for key, value in attrs.items():
-            if value != reference[key]:
+            # Configs as the current code reads them: a field added since takes its default.
+            if comparable_attribute(key, value) != compared[key]:
                 shown = {
                     k: (str(v)[:60] + "…" if len(str(v)) > 60 else v)
                     for k, v in ((first, reference[key]), (path.name, value))
@@ -112,15 +120,6 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
         "objects": sorted({e["object"] for e in episodes}),
         "episodes": episodes,
     }
-
-
-def _attr(attrs, key):
-    value = attrs.get(key)
-    if value is None:
-        return None
-    if isinstance(value, bytes):
-        return value.decode()
-    return value.item() if isinstance(value, np.generic) else value
 
 
 class EpisodeDataset(torch.utils.data.Dataset):
@@ -235,9 +234,9 @@ def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.
 def augment_state(state: torch.Tensor, config: PolicyConfig, generator: torch.Generator) -> torch.Tensor:
     """Normalised states (B, D) with Gaussian noise of ``augment_state_noise`` on θ, ω and of
     ``augment_force_noise`` on τ (Bi-ACT's force input); unchanged when both are 0."""
-    if config.augment_state_noise == 0 and config.augment_force_noise == 0:
-        return state
     scale = torch.full((state.shape[-1],), config.augment_state_noise)
-    scale[2 * NUM_JOINTS :] = config.augment_force_noise
+    scale[2 * NUM_JOINTS :] = config.augment_force_noise  # nothing there for a w/o-force state
+    if not scale.any():  # no random draw either, so the run is the one without augmentation
+        return state
     noise = torch.randn(state.shape, generator=generator) * scale
     return state + noise.to(state.device)

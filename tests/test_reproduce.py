@@ -65,7 +65,7 @@ def test_the_grasp_opening_reaches_the_collection_and_its_completeness_check(tmp
     assert not collect.done()
 
 
-def test_force_noise_in_the_plan_config_is_bi_act_s_alone(tmp_path):
+def test_force_noise_in_the_plan_config_applies_to_bi_act_only(tmp_path):
     """The w/o-force run of a plan whose config adds force noise is the run without it (same
     config file), so one config trains both variants of a recipe and resumes either."""
     from biact_drake.policy.config import load_policy_config

@@ -233,7 +233,8 @@ def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.
 
 def augment_state(state: torch.Tensor, config: PolicyConfig, generator: torch.Generator) -> torch.Tensor:
     """Normalised states (B, D) with Gaussian noise of ``augment_state_noise`` on θ, ω and of
-    ``augment_force_noise`` on τ (Bi-ACT's force input); unchanged when both are 0."""
+    ``augment_force_noise`` on τ (Bi-ACT's force input); unchanged, with no random draw, when no
+    noise falls on this state (both 0, or only force noise on a w/o-force state)."""
     scale = torch.full((state.shape[-1],), config.augment_state_noise)
     scale[2 * NUM_JOINTS :] = config.augment_force_noise  # nothing there for a w/o-force state
     if not scale.any():  # no random draw either, so the run is the one without augmentation

@@ -194,6 +194,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         from biact_drake.replay import write_joint_plot
 
         summary["plot"] = str(write_joint_plot(episode, args.plot))
+    if args.grasp:
+        from biact_drake.replay import write_grasp_track
+
+        path, summary["closest_approach"] = write_grasp_track(episode, args.grasp)
+        summary["grasp"] = str(path)
     meshcat = _open_meshcat(args)
     if meshcat is not None:
         replay_in_meshcat(episode, meshcat)
@@ -205,9 +210,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"{args.episode}: task {summary['task']}, object {summary['object']}, {summary['steps']} steps "
             f"({summary['seconds']:.2f} s at {summary['record_rate_hz']:g} Hz)"
         )
-        for key in ("mp4", "html", "frames", "plot"):
+        for key in ("mp4", "html", "frames", "plot", "grasp"):
             if key in summary:
                 print(f"  {key} saved to {summary[key]}")
+        if "closest_approach" in summary:
+            near = summary["closest_approach"]
+            print(
+                f"  closest approach at {near['time_s']:.2f} s: the gripper point {near['beside_mm']:.1f} mm beside "
+                f"and {near['above_mm']:+.1f} mm above the object's centre, gripper at {near['gripper_angle_rad']:.2f} rad"
+            )
     _wait_for_meshcat(args)
     return 0
 
@@ -603,6 +614,13 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--frames", type=Path, default=None, help="write six overhead frames side by side (PNG)")
     replay.add_argument(
         "--plot", type=Path, default=None, help="plot the follower's θ and τ̂ against the command it tracked (PNG)"
+    )
+    replay.add_argument(
+        "--grasp",
+        type=Path,
+        default=None,
+        help="write where the gripper point was against the object's centre, sample by sample (CSV), "
+        "and print its closest approach",
     )
     replay.add_argument("--meshcat", action="store_true", help="show the motion in Meshcat (prints the URL)")
     replay.add_argument("--html", type=Path, default=None, help="save a self-contained Meshcat replay here")

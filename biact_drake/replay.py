@@ -15,9 +15,15 @@ import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
 from pydrake.systems.framework import DiagramBuilder
 
-from biact_drake.config import StationConfig, load_station_config
+from biact_drake.config import JOINT_NAMES, StationConfig, load_station_config
 from biact_drake.episodes import CAMERA_NAMES, NO_OBJECT, Episode
+from biact_drake.errors import UserError
 from biact_drake.station import ARM_ROLES, FOLLOWER, AddStationPlant, SceneHook, frame_meshcat
+
+
+class NotReplayableError(UserError, ValueError):
+    """The episode cannot be posed in its rebuilt scene, or holds nothing for what was asked of it."""
+
 
 # Left to right in the replay video.
 VIDEO_CAMERAS = CAMERA_NAMES
@@ -48,28 +54,39 @@ def station_roles(attrs: dict) -> tuple[str, ...]:
     return (FOLLOWER,) if attrs.get("station_mode") == "autonomous" else ARM_ROLES
 
 
+def _add_episode_plant(builder: DiagramBuilder, episode: Episode):
+    """Adds the episode's scene, rebuilt, to ``builder``: (plant, scene_graph, the recorded plant
+    positions T × nq), or a NotReplayableError when the episode cannot be posed in it."""
+    positions = episode.plant_positions
+    if positions is None:
+        raise NotReplayableError(
+            "the episode has no /sim/plant_positions to replay (it was not recorded by the simulator)"
+        )
+    plant, scene_graph, _ = AddStationPlant(
+        builder,
+        station_config_for_episode(episode.attrs),
+        scene_for_episode(episode.attrs),
+        station_roles(episode.attrs),
+    )
+    if positions.shape[1] != plant.num_positions():
+        raise NotReplayableError(
+            f"the episode records {positions.shape[1]} plant positions but its rebuilt scene has "
+            f"{plant.num_positions()}: the task's scene changed since it was recorded"
+        )
+    return plant, scene_graph, positions
+
+
 def replay_in_meshcat(episode: Episode, meshcat: Meshcat, *, prefix: str = "replay") -> None:
     """Poses the episode's scene at every recorded sample and leaves the animation in ``meshcat``.
 
     Afterwards ``meshcat.StaticHtml()`` is a self-contained page that plays the episode.
     """
-    positions = episode.plant_positions
-    if positions is None:
-        raise ValueError("the episode has no /sim/plant_positions to replay (it was not recorded by the simulator)")
-    config = station_config_for_episode(episode.attrs)
     builder = DiagramBuilder()
-    plant, scene_graph, _ = AddStationPlant(
-        builder, config, scene_for_episode(episode.attrs), station_roles(episode.attrs)
-    )
-    if positions.shape[1] != plant.num_positions():
-        raise ValueError(
-            f"the episode records {positions.shape[1]} plant positions but its rebuilt scene has "
-            f"{plant.num_positions()}: the task's scene changed since it was recorded"
-        )
+    plant, scene_graph, positions = _add_episode_plant(builder, episode)
     visualizer = MeshcatVisualizer.AddToBuilder(
         builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, prefix=prefix)
     )
-    frame_meshcat(meshcat, config)
+    frame_meshcat(meshcat, station_config_for_episode(episode.attrs))
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
@@ -173,3 +190,66 @@ def write_joint_plot(episode: Episode, path: str | Path) -> Path:
     fig.suptitle(f"{episode.attrs.get('task', '')} · {episode.attrs.get('object', '')}")
     fig.savefig(path, dpi=80)
     return path
+
+
+# Columns of :func:`grasp_track`'s table (and of the CSV ``biact-drake replay --grasp`` writes).
+GRASP_TRACK_COLUMNS = (
+    "time_s",
+    "gripper_x_m", "gripper_y_m", "gripper_z_m",
+    "object_x_m", "object_y_m", "object_z_m",
+    "beside_m", "above_m",
+    "gripper_angle_rad", "gripper_command_rad",
+)  # fmt: skip
+
+
+def grasp_track(episode: Episode) -> np.ndarray:
+    """Where the follower's gripper point (midway between the finger pads' centres, the point the
+    scripted operator aims at the object) was against the object's centre, sample by sample:
+    T × len(GRASP_TRACK_COLUMNS), world frame, from ``/sim/plant_positions``.
+
+    ``beside_m`` is the horizontal distance between the two, ``above_m`` the gripper point's height
+    over the object's centre (the operator grasps a sphere at 0, a tall cylinder above its centre).
+    How far a policy's grasps missed (docs/results.md) is read from it.
+    """
+    from biact_drake.tasks.kinematics import PAD_CENTRE
+    from biact_drake.tasks.objects import object_body
+
+    name = episode_object(episode.attrs)
+    if name is None:
+        raise NotReplayableError(f"the episode ({episode.attrs.get('task')}) has no object to grasp")
+    plant, _, positions = _add_episode_plant(DiagramBuilder(), episode)
+    context = plant.CreateDefaultContext()
+    wrist = plant.GetFrameByName("link5", plant.GetModelInstanceByName(FOLLOWER))
+    body = object_body(plant, name)
+    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    rows = []
+    for k, q in enumerate(positions):
+        plant.SetPositions(context, q)
+        gripper = wrist.CalcPoseInWorld(context).multiply([PAD_CENTRE, 0.0, 0.0])
+        centre = body.EvalPoseInWorld(context).translation()
+        offset = gripper - centre
+        rows.append([k / rate, *gripper, *centre, np.hypot(offset[0], offset[1]), offset[2]])
+    gripper_index = JOINT_NAMES.index("gripper")
+    angles = np.stack([episode.follower[:, gripper_index], episode.action[:, gripper_index]], axis=1)
+    return np.concatenate([np.array(rows), angles], axis=1)
+
+
+def closest_approach(track: np.ndarray) -> dict:
+    """The sample of a :func:`grasp_track` where the gripper point came nearest the object's
+    centre: its time, offsets (mm) and gripper angle (what ``biact-drake replay --grasp`` prints)."""
+    column = {name: i for i, name in enumerate(GRASP_TRACK_COLUMNS)}
+    k = int(np.argmin(np.hypot(track[:, column["beside_m"]], track[:, column["above_m"]])))
+    return {
+        "time_s": float(track[k, column["time_s"]]),
+        "beside_mm": 1000.0 * float(track[k, column["beside_m"]]),
+        "above_mm": 1000.0 * float(track[k, column["above_m"]]),
+        "gripper_angle_rad": float(track[k, column["gripper_angle_rad"]]),
+    }
+
+
+def write_grasp_track(episode: Episode, path: str | Path) -> tuple[Path, dict]:
+    """Writes :func:`grasp_track` as a CSV; returns the path and its :func:`closest_approach`."""
+    path = Path(path)
+    track = grasp_track(episode)
+    np.savetxt(path, track, delimiter=",", header=",".join(GRASP_TRACK_COLUMNS), comments="", fmt="%.6g")
+    return path, closest_approach(track)

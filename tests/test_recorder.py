@@ -15,7 +15,14 @@ from biact_drake.config import NUM_JOINTS, CameraConfig, RecorderConfig, Station
 from biact_drake.episodes import CAMERA_NAMES, SCHEMA_VERSION, EpisodeFormatError, read_episode, write_episode
 from biact_drake.observers import force_filter_matrices
 from biact_drake.recorder import BuildTeleopRecording, record_teleop
-from biact_drake.replay import replay_in_meshcat, scene_for_episode, write_camera_video
+from biact_drake.replay import (
+    GRASP_TRACK_COLUMNS,
+    closest_approach,
+    grasp_track,
+    replay_in_meshcat,
+    scene_for_episode,
+    write_camera_video,
+)
 from biact_drake.station import FOLLOWER, LEADER, AddStationPlant
 
 SMALL = CameraConfig(height=96, width=128)
@@ -215,3 +222,36 @@ def test_record_from_the_command_line(tmp_path, capsys):
     episode = read_episode(out)
     assert episode.attrs["task"] == "teleop_contact" and episode.images["gripper"].shape == (5, 32, 48, 3)
     assert scene_for_episode(episode.attrs) is not None  # the dome
+
+
+def test_the_grasp_track_follows_the_gripper_point_of_a_demonstration(
+    pick_place_collection, episode_file, tmp_path, capsys
+):
+    directory, _, _ = pick_place_collection
+    path = sorted(directory.glob("**/*.hdf5"))[0]
+    episode = read_episode(path, images=False)
+    track = grasp_track(episode)
+    column = {name: i for i, name in enumerate(GRASP_TRACK_COLUMNS)}
+    assert track.shape == (len(episode), len(GRASP_TRACK_COLUMNS))
+    np.testing.assert_allclose(track[:, column["time_s"]], np.arange(len(episode)) / 100.0)
+    np.testing.assert_array_equal(track[:, column["gripper_angle_rad"]], episode.follower[:, 4])
+    # The scripted operator aims the gripper point (between the pads' centres) at a sphere's
+    # centre, and the object, once lifted, rides between the pads: a point 2 cm off (the fingers'
+    # body origins, say) would fail both.
+    near = closest_approach(track)
+    assert near["beside_mm"] < 10.0 and abs(near["above_mm"]) < 10.0, near
+    z = track[:, column["object_z_m"]]
+    held = z > z[30] + 0.02
+    assert held.sum() > 50
+    assert np.hypot(track[held, column["beside_m"]], track[held, column["above_m"]]).max() < 0.012
+
+    csv = tmp_path / "grasp.csv"
+    assert main(["replay", str(path), "--grasp", str(csv), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["grasp"] == str(csv) and summary["closest_approach"] == pytest.approx(near, abs=1e-9)
+    assert csv.read_text().splitlines()[0] == ",".join(GRASP_TRACK_COLUMNS)
+    np.testing.assert_allclose(np.loadtxt(csv, delimiter=",", skiprows=1), track, rtol=1e-5, atol=1e-6)
+
+    # A teleoperation episode holds no object: one line, no traceback.
+    assert main(["replay", str(episode_file), "--grasp", str(tmp_path / "none.csv")]) == 2
+    assert "no object to grasp" in capsys.readouterr().err

@@ -54,26 +54,26 @@ def station_roles(attrs: dict) -> tuple[str, ...]:
     return (FOLLOWER,) if attrs.get("station_mode") == "autonomous" else ARM_ROLES
 
 
-def _add_episode_plant(builder: DiagramBuilder, episode: Episode):
-    """Adds the episode's scene, rebuilt, to ``builder``: (plant, scene_graph, the recorded plant
-    positions T × nq), or a NotReplayableError when the episode cannot be posed in it."""
+def _add_episode_plant(builder: DiagramBuilder, episode: Episode) -> tuple:
+    """Adds the episode's scene, rebuilt, to ``builder``: (plant, scene_graph, station config, the
+    recorded plant positions T × nq), or a NotReplayableError when the episode cannot be posed in it."""
     positions = episode.plant_positions
     if positions is None:
         raise NotReplayableError(
             "the episode has no /sim/plant_positions to replay (it was not recorded by the simulator)"
         )
-    plant, scene_graph, _ = AddStationPlant(
-        builder,
-        station_config_for_episode(episode.attrs),
-        scene_for_episode(episode.attrs),
-        station_roles(episode.attrs),
-    )
+    config = station_config_for_episode(episode.attrs)
+    try:
+        scene = scene_for_episode(episode.attrs)
+    except ValueError as error:  # a task or object this version does not know
+        raise NotReplayableError(f"cannot rebuild the episode's scene: {error}") from None
+    plant, scene_graph, _ = AddStationPlant(builder, config, scene, station_roles(episode.attrs))
     if positions.shape[1] != plant.num_positions():
         raise NotReplayableError(
             f"the episode records {positions.shape[1]} plant positions but its rebuilt scene has "
             f"{plant.num_positions()}: the task's scene changed since it was recorded"
         )
-    return plant, scene_graph, positions
+    return plant, scene_graph, config, positions
 
 
 def replay_in_meshcat(episode: Episode, meshcat: Meshcat, *, prefix: str = "replay") -> None:
@@ -82,11 +82,11 @@ def replay_in_meshcat(episode: Episode, meshcat: Meshcat, *, prefix: str = "repl
     Afterwards ``meshcat.StaticHtml()`` is a self-contained page that plays the episode.
     """
     builder = DiagramBuilder()
-    plant, scene_graph, positions = _add_episode_plant(builder, episode)
+    plant, scene_graph, config, positions = _add_episode_plant(builder, episode)
     visualizer = MeshcatVisualizer.AddToBuilder(
         builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration, prefix=prefix)
     )
-    frame_meshcat(meshcat, station_config_for_episode(episode.attrs))
+    frame_meshcat(meshcat, config)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
@@ -204,11 +204,11 @@ GRASP_TRACK_COLUMNS = (
 
 def grasp_track(episode: Episode) -> np.ndarray:
     """Where the follower's gripper point (midway between the finger pads' centres, the point the
-    scripted operator aims at the object) was against the object's centre, sample by sample:
+    scripted operators aim at the object) was against the object's centre, sample by sample:
     T × len(GRASP_TRACK_COLUMNS), world frame, from ``/sim/plant_positions``.
 
     ``beside_m`` is the horizontal distance between the two, ``above_m`` the gripper point's height
-    over the object's centre (the operator grasps a sphere at 0, a tall cylinder above its centre).
+    over the object's centre (the operators grip each of the nine objects at its centre height).
     How far a policy's grasps missed (docs/results.md) is read from it.
     """
     from biact_drake.tasks.kinematics import PAD_CENTRE
@@ -216,8 +216,8 @@ def grasp_track(episode: Episode) -> np.ndarray:
 
     name = episode_object(episode.attrs)
     if name is None:
-        raise NotReplayableError(f"the episode ({episode.attrs.get('task')}) has no object to grasp")
-    plant, _, positions = _add_episode_plant(DiagramBuilder(), episode)
+        raise NotReplayableError(f"the episode ({episode.attrs.get('task')}) has no object: nothing to grasp")
+    plant, _, _, positions = _add_episode_plant(DiagramBuilder(), episode)
     context = plant.CreateDefaultContext()
     wrist = plant.GetFrameByName("link5", plant.GetModelInstanceByName(FOLLOWER))
     body = object_body(plant, name)

@@ -21,9 +21,11 @@ from biact_drake.replay import (
     grasp_track,
     replay_in_meshcat,
     scene_for_episode,
+    station_roles,
     write_camera_video,
 )
 from biact_drake.station import FOLLOWER, LEADER, AddStationPlant
+from biact_drake.tasks import object_positions
 
 SMALL = CameraConfig(height=96, width=128)
 TAU = slice(2 * NUM_JOINTS, 3 * NUM_JOINTS)
@@ -235,6 +237,19 @@ def test_the_grasp_track_follows_the_gripper_point_of_a_demonstration(
     assert track.shape == (len(episode), len(GRASP_TRACK_COLUMNS))
     np.testing.assert_allclose(track[:, column["time_s"]], np.arange(len(episode)) / 100.0)
     np.testing.assert_array_equal(track[:, column["gripper_angle_rad"]], episode.follower[:, 4])
+    np.testing.assert_array_equal(track[:, column["gripper_command_rad"]], episode.action[:, 4])
+    # The object's columns are the judge's object positions; the offsets are gripper − object.
+    plant, _, _ = AddStationPlant(
+        DiagramBuilder(), StationConfig(), scene_for_episode(episode.attrs), station_roles(episode.attrs)
+    )
+    plant_states = np.concatenate([episode.plant_positions, np.zeros((len(episode), plant.num_velocities()))], axis=1)
+    xyz = [column[f"object_{axis}_m"] for axis in "xyz"]
+    np.testing.assert_allclose(
+        track[:, xyz], object_positions(plant, episode.attrs["object"], plant_states), atol=1e-12
+    )
+    offset = track[:, [column[f"gripper_{axis}_m"] for axis in "xyz"]] - track[:, xyz]
+    np.testing.assert_allclose(track[:, column["beside_m"]], np.hypot(offset[:, 0], offset[:, 1]))
+    np.testing.assert_allclose(track[:, column["above_m"]], offset[:, 2])
     # The scripted operator aims the gripper point (between the pads' centres) at a sphere's
     # centre, and the object, once lifted, rides between the pads: a point 2 cm off (the fingers'
     # body origins, say) would fail both.
@@ -254,4 +269,4 @@ def test_the_grasp_track_follows_the_gripper_point_of_a_demonstration(
 
     # A teleoperation episode holds no object: one line, no traceback.
     assert main(["replay", str(episode_file), "--grasp", str(tmp_path / "none.csv")]) == 2
-    assert "no object to grasp" in capsys.readouterr().err
+    assert "no object: nothing to grasp" in capsys.readouterr().err

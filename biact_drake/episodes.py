@@ -110,6 +110,11 @@ class Episode:
     def __len__(self) -> int:
         return len(self.action)
 
+    @property
+    def record_rate_hz(self) -> float:
+        """Samples per second (the ``record_rate_hz`` attribute; 100 Hz, the recorder's rate, if absent)."""
+        return float(self.attrs.get("record_rate_hz", 100.0))
+
 
 def list_episodes(directory: str | Path) -> list[Path]:
     """The complete episode files in ``directory``, sorted by name (partial files are skipped)."""

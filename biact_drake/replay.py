@@ -91,7 +91,7 @@ def replay_in_meshcat(episode: Episode, meshcat: Meshcat, *, prefix: str = "repl
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
     visualizer_context = visualizer.GetMyContextFromRoot(context)
-    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    rate = episode.record_rate_hz
     visualizer.StartRecording()
     for k, q in enumerate(positions):
         context.SetTime(k / rate)
@@ -110,7 +110,7 @@ def write_camera_video(episode: Episode, path: str | Path, *, fps: float | None 
     heights = {frames.shape[1] for frames in streams}
     if len(heights) != 1:
         raise ValueError(f"the cameras' image heights differ ({sorted(heights)}): cannot put them side by side")
-    fps = float(episode.attrs.get("record_rate_hz", 100.0)) if fps is None else fps
+    fps = episode.record_rate_hz if fps is None else fps
     height = streams[0].shape[1]
     width = sum(frames.shape[2] for frames in streams)
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
@@ -127,7 +127,7 @@ def write_camera_video(episode: Episode, path: str | Path, *, fps: float | None 
 
 def describe(episode: Episode) -> dict:
     """A one-line summary of an episode (what ``biact-drake replay`` prints)."""
-    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    rate = episode.record_rate_hz
     return {
         "task": episode.attrs.get("task"),
         "object": episode.attrs.get("object"),
@@ -149,7 +149,7 @@ def write_frame_strip(
     if camera not in episode.images:
         raise ValueError(f"the episode has no {camera!r} images (read it with images=True)")
     frames = episode.images[camera]
-    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    rate = episode.record_rate_hz
     picks = np.linspace(0, len(frames) - 1, count).round().astype(int)
     tiles = []
     for k in picks:
@@ -171,7 +171,7 @@ def write_joint_plot(episode: Episode, path: str | Path) -> Path:
     from biact_drake.config import JOINT_NAMES
 
     path = Path(path)
-    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    rate = episode.record_rate_hz
     t = np.arange(len(episode)) / rate
     fig = Figure(figsize=(15, 5), layout="constrained")
     axes = fig.subplots(2, 5, sharex=True)
@@ -221,7 +221,7 @@ def grasp_track(episode: Episode) -> np.ndarray:
     context = plant.CreateDefaultContext()
     wrist = plant.GetFrameByName("link5", plant.GetModelInstanceByName(FOLLOWER))
     body = object_body(plant, name)
-    rate = float(episode.attrs.get("record_rate_hz", 100.0))
+    rate = episode.record_rate_hz
     rows = []
     for k, q in enumerate(positions):
         plant.SetPositions(context, q)

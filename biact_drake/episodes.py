@@ -58,9 +58,12 @@ _COMPARED_AS_CONFIGS = {
 
 
 def plain_attribute(value):
-    """An HDF5 attribute as a plain Python value (text for bytes, a scalar for a numpy scalar)."""
+    """An HDF5 attribute as a plain Python value: text for bytes, a scalar for a numpy scalar, a
+    list for an array (so that comparing two attributes gives one bool, never an array)."""
     if isinstance(value, bytes):
         return value.decode()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
     return value.item() if isinstance(value, np.generic) else value
 
 
@@ -200,22 +203,11 @@ def read_episode(path: str | Path, *, images: bool = True) -> Episode:
                 action=np.asarray(f["action"], dtype=np.float64),
                 leader=_arm_state(f, "leader"),
                 images={name: np.asarray(f[f"observations/images/{name}"]) for name in CAMERA_NAMES} if images else {},
-                attrs={k: _plain(v) for k, v in f.attrs.items()},
+                attrs={k: plain_attribute(v) for k, v in f.attrs.items()},
                 plant_positions=np.asarray(f[PLANT_POSITIONS], dtype=np.float64) if PLANT_POSITIONS in f else None,
             )
         except OSError as e:  # a dataset whose chunks were cut off
             raise EpisodeFormatError(f"{path} is truncated or corrupt ({e})") from e
-
-
-def _plain(value):
-    """HDF5 attribute values as plain Python values."""
-    if isinstance(value, bytes):
-        return value.decode()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 # gzip level of the image datasets. Rendered frames are mostly flat colour: level 1 makes a

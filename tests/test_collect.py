@@ -90,6 +90,26 @@ def test_a_kept_file_must_belong_to_this_collection(collection):
         list(collect(full, StationConfig(), CAMERAS))
 
 
+def test_an_array_attribute_is_compared_and_read_as_a_list(collection, tmp_path):
+    """A foreign file whose seed is an array is refused by name (not a numpy truth-value error),
+    and reading it gives the list, as collection and training compare it."""
+    import shutil
+
+    import h5py
+
+    from biact_drake.collect import CollectionMismatchError, existing_summary, job_attributes
+    from biact_drake.config import RecorderConfig
+
+    _, jobs, _ = collection
+    job = dc.replace(jobs[0], path=tmp_path / jobs[0].path.name)
+    shutil.copy(jobs[0].path, job.path)
+    with h5py.File(job.path, "a") as f:
+        f.attrs["seed"] = np.array([0, 0])
+    with pytest.raises(CollectionMismatchError, match=r"seed is \[0, 0\], this job's 0"):
+        existing_summary(job, job_attributes(job, StationConfig(), CAMERAS, RecorderConfig()))
+    assert read_episode(job.path, images=False).attrs["seed"] == [0, 0]
+
+
 def test_files_recorded_before_a_config_field_existed_are_kept(collection, tmp_path):
     """A field added later with the old behaviour as its default, or Meshcat's view, keeps a file;
     a changed control gain does not."""

@@ -404,7 +404,7 @@ def _csv(text: str) -> list[str]:
     return [item.strip() for item in text.split(",") if item.strip()]
 
 
-DEFAULT_TRIALS = {"eval": 10, "sweep": 3}  # per object, when --trials is not given
+DEFAULT_TRIALS = {"eval": 10, "sweep": 3, "select": 10}  # per object, when --trials is not given
 
 
 def _eval_setup_and_jobs(args: argparse.Namespace, record_dir: Path | None = None):
@@ -458,6 +458,43 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     else:
         print((Path(args.out) / "sweep.md").read_text())
         print(f"sweep in {args.out} (sweep.json, sweep.csv, sweep.md, sweep.png)")
+    return 0
+
+
+def cmd_select(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from biact_drake.policy.checkpoint import load_checkpoint
+    from biact_drake.selection import SELECTION_SEED, candidate_checkpoints, select_checkpoint
+
+    candidates = candidate_checkpoints(args.candidates)
+    if args.seed is None:
+        args.seed = SELECTION_SEED
+
+    def setup_and_jobs(path: Path):
+        one = argparse.Namespace(**{**vars(args), "policy": str(path)})
+        if args.objects is None:  # the trained objects: selecting on an unseen one would unsee it
+            one.objects = ",".join((load_checkpoint(path).data or {}).get("objects") or [])
+            if not one.objects:
+                raise UserError(f"{path} records no training objects: pass --objects")
+        return _eval_setup_and_jobs(one)
+
+    with tqdm(desc="select", unit="trial", file=sys.stderr) as progress:
+        selection = select_checkpoint(
+            candidates,
+            setup_and_jobs,
+            args.out,
+            seed=args.seed,
+            workers=args.workers,
+            ray=args.ray,
+            resume=args.resume,
+            on_result=lambda result, new: progress.update(),
+        )
+    if args.json:
+        _print_json(selection)
+    else:
+        print((Path(args.out) / "selection.md").read_text())
+        print(f"selected {selection['selected']} (ranking in {Path(args.out) / 'selection.json'})")
     return 0
 
 
@@ -703,6 +740,40 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--json", action="store_true")
     sweep.set_defaults(func=cmd_sweep)
 
+    select = subparsers.add_parser(
+        "select",
+        help="choose a run's checkpoint by closed-loop success on the trained objects (not by validation loss)",
+    )
+    select.add_argument(
+        "candidates",
+        nargs="+",
+        type=Path,
+        help="checkpoints, or run directories (RUN/snapshots/step_*.pt, RUN/best.pt)",
+    )
+    select.add_argument("--task", choices=TASKS, required=True)
+    select.add_argument("--objects", default=None, help="comma-separated names (default: the policy's trained objects)")
+    select.add_argument("--trials", type=int, default=None, help="trials per object and candidate (default: 10)")
+    select.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="evaluation seed set (default: 1, so that selection never sees the trials eval reports at seed set 0)",
+    )
+    _add_execution_arguments(select)
+    select.add_argument("--workers", type=int, default=1, help="worker processes")
+    select.add_argument(
+        "--ray",
+        default=None,
+        metavar="local|auto|ADDRESS",
+        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
+    )
+    select.add_argument("--out", type=Path, default=Path("select_results"))
+    select.add_argument("--resume", action="store_true", help="keep finished trials of each candidate")
+    select.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")
+    select.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
+    select.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    select.set_defaults(func=cmd_select)
+
     repro = subparsers.add_parser(
         "reproduce", help="the paper's experiments end to end: collect, train, evaluate, report (resumable)"
     )
@@ -801,7 +872,7 @@ def _add_policy_commands(subparsers, bench_sub) -> None:
 
 # Numeric flags checked before any command runs: one line naming the flag, never a traceback.
 POSITIVE_FLAGS = ("duration", "trials", "drawer_trials", "episodes", "collect_episodes", "steps", "time_cap", "depth")
-NONNEGATIVE_FLAGS = ("seed", "workers", "execute_steps", "force_cutoff", "loader_workers")
+NONNEGATIVE_FLAGS = ("seed", "workers", "execute_steps", "force_cutoff", "loader_workers", "snapshot_every")
 
 
 def check_flags(args: argparse.Namespace) -> None:

@@ -29,7 +29,7 @@ def checkpoint(pick_place_collection, tmp_path_factory):
     directory, _, _ = pick_place_collection
     config = tiny_config(image_height=96, image_width=128, steps=20, val_every=20, chunk_size=20)
     out = tmp_path_factory.mktemp("policy")
-    return train(directory, config, out, progress=False, log=lambda _: None, loader_workers=0).last
+    return train(directory, config, out, progress=False, log=lambda _: None, loader_workers=0, snapshot_every=10).last
 
 
 def test_the_oracle_redoes_every_demonstration(pick_place_collection, tmp_path):
@@ -154,6 +154,32 @@ def test_eval_refuses_missing_foreign_and_empty_inputs(tmp_path, capsys):
         assert _eval(*args, "--task", "pick_place", "--out", str(tmp_path / "out")) == 2
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_select_ranks_a_runs_checkpoints_on_the_trained_objects_at_another_seed_set(checkpoint, tmp_path, capsys):
+    from biact_drake.selection import SelectionError, candidate_checkpoints
+
+    run = checkpoint.parent
+    snapshots = [run / "snapshots" / "step_000010.pt", run / "snapshots" / "step_000020.pt"]
+    assert candidate_checkpoints([run]) == [*snapshots, run / "best.pt"]
+    with pytest.raises(SelectionError, match="holds no checkpoints"):
+        candidate_checkpoints([tmp_path])
+    out = tmp_path / "select"
+    args = ["select", *map(str, snapshots), "--task", "pick_place", "--trials", "1", "--time-cap", "0.5"]
+    assert cli.main([*args, "--out", str(out), "--json"]) == 0
+    selection = json.loads(capsys.readouterr().out)
+    assert [c["step"] for c in selection["candidates"]] == [10, 20]
+    trained = ["foam_ball", "softball"]  # the collection's objects, not all nine
+    for candidate in selection["candidates"]:
+        assert sorted(candidate["total_by_object"]) == trained and candidate["trials"] == 2
+        trials = json.loads((out / candidate["name"] / "results.json").read_text())["trials"]
+        assert {t["seed"] // 100000 for t in trials} == {(ev.EVAL_SEED_BASE // 100000) + 1}  # seed set 1
+    totals = [c["total"] for c in selection["candidates"]]
+    expected = max(range(2), key=lambda i: (totals[i], i))  # ties: the later step
+    assert selection["selected"] == str(snapshots[expected])
+    assert "(selected)" in (out / "selection.md").read_text()
+    assert cli.main(["select", str(checkpoint), str(checkpoint), "--task", "pick_place", "--out", str(out)]) == 2
+    assert "share a name" in capsys.readouterr().err
 
 
 def test_trial_seeds_are_disjoint_from_collection_seeds():

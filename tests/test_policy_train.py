@@ -127,11 +127,19 @@ def test_training_is_deterministic_and_resumes_exactly(episodes, tmp_path):
     _assert_same_weights(a.last, b.last)
 
     half = tiny_config(**{**config.to_dict(), "steps": 3})
-    train(episodes, half, tmp_path / "c", **quiet)
-    resumed = train(episodes, config, tmp_path / "c", resume=True, **quiet)
+    train(episodes, half, tmp_path / "c", snapshot_every=2, **quiet)
+    resumed = train(episodes, config, tmp_path / "c", resume=True, snapshot_every=2, **quiet)
     assert resumed.step == 6 and resumed.train_loss == a.train_loss
     assert resumed.val_loss == a.val_loss
     _assert_same_weights(a.last, resumed.last)
+    # Snapshots: every 2nd step, before and after the resume, weights only (nothing to resume from).
+    snapshots = sorted((tmp_path / "c" / "snapshots").glob("*.pt"))
+    assert [p.name for p in snapshots] == ["step_000002.pt", "step_000004.pt", "step_000006.pt"]
+    last_snapshot = load_checkpoint(snapshots[-1])
+    assert last_snapshot.step == 6 and last_snapshot.optimizer is None and last_snapshot.training is None
+    _assert_same_weights(a.last, snapshots[-1])
+    assert last_snapshot.data == load_checkpoint(a.last).data  # what eval needs of the training data
+    assert not (tmp_path / "a" / "snapshots").exists()
 
     with pytest.raises(FileExistsError, match="resume"):
         train(episodes, config, tmp_path / "a", **quiet)

@@ -41,6 +41,13 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="processes that load batches ahead of the step (default: 2 on a GPU, 0 on the CPU)",
     )
+    parser.add_argument(
+        "--snapshot-every",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also keep every N-th step's weights in OUT/snapshots/ (candidates for `biact-drake select`)",
+    )
     parser.set_defaults(func=run_train)
     return parser
 
@@ -57,6 +64,7 @@ def run_train(args: argparse.Namespace) -> int:
         steps=args.steps,
         device=args.device,
         loader_workers=args.loader_workers,
+        snapshot_every=args.snapshot_every,
     )
     print(f"trained to step {result.step}; best validation loss {result.best_val_loss:.4f}")
     print(f"checkpoints: {result.last} {result.best}; loss curve: {result.out_dir / 'loss.png'}")

@@ -37,6 +37,7 @@ from biact_drake.policy.dataset import (
 from biact_drake.policy.normalization import NormStats
 
 LAST = "last.pt"
+SNAPSHOTS = "snapshots"  # the folder of a run's kept weights (snapshot_every)
 BEST = "best.pt"
 LOSS_PNG = "loss.png"
 
@@ -199,6 +200,7 @@ def train(
     steps: int | None = None,
     device: str | None = None,
     loader_workers: int | None = None,
+    snapshot_every: int = 0,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> TrainResult:
@@ -216,7 +218,10 @@ def train(
     fit. ``loader_workers`` processes read and decode the next batches while the model trains
     (0: in the training loop itself; None: 2 on a GPU, 0 on the CPU, where measured here a
     worker only competes for the two cores: 6.5 steps/s without, 6.1-6.8 with one). The draws
-    do not depend on it: the same run gives the same losses either way.
+    do not depend on it: the same run gives the same losses either way. ``snapshot_every`` N > 0
+    also keeps the weights of every N-th step as ``out_dir/snapshots/step_NNNNNN.pt`` (no
+    optimiser state, like an exported policy), the candidates of choosing a checkpoint by
+    closed-loop success (``biact-drake select``) rather than by validation loss.
     """
     out_dir = Path(out_dir)
     data_dir = Path(data_dir)
@@ -259,7 +264,11 @@ def train(
         train_paths, val_paths = split_episodes(paths, config.val_fraction, config.seed)
         stats = None
     config.validate()
+    if snapshot_every < 0:
+        raise ValueError(f"snapshot_every must be >= 0, got {snapshot_every}")
     out_dir.mkdir(parents=True, exist_ok=True)
+    if snapshot_every:
+        (out_dir / SNAPSHOTS).mkdir(exist_ok=True)
     if loader_workers is None:
         loader_workers = 2 if device.type == "cuda" else 0
 
@@ -353,6 +362,9 @@ def train(
                         bar.write(
                             f"step {step}: train {parts['loss']:.4f}, val {val:.4f}{' (best)' if improved else ''}"
                         )
+                    if snapshot_every and step % snapshot_every == 0:
+                        snapshot = dc.replace(checkpoint(), optimizer=None, training=None)
+                        save_checkpoint(out_dir / SNAPSHOTS / f"step_{step:06d}.pt", snapshot)
         finally:
             bar.close()
             train_set.close()

@@ -461,6 +461,43 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_probe(args: argparse.Namespace) -> int:
+    from biact_drake.episodes import read_episode
+    from biact_drake.policy.inference import ActPolicy
+    from biact_drake.policy.probe import plan_along, plan_summary, write_plan_csv, write_plan_figure
+
+    episode = read_episode(args.episode)
+    labels = args.label or [Path(p).stem for p in args.policy]
+    if len(labels) != len(args.policy) or len(set(labels)) != len(labels):
+        raise UserError(f"--label: give one distinct label per --policy ({len(args.policy)}), got {labels}")
+    plans, summaries = {}, {}
+    for path, label in zip(args.policy, labels, strict=True):
+        policy = ActPolicy.load(path)
+        plans[label] = plan_along(policy, episode, every_s=args.every, start_s=args.start, force_scale=args.force_scale)
+        summaries[label] = plan_summary(episode, plans[label], args.joint)
+    result = {"episode": str(args.episode), "joint": args.joint, "force_scale": args.force_scale, "plans": summaries}
+    if args.csv:
+        result["csv"] = str(write_plan_csv(args.csv, summaries))
+    if args.plot:
+        result["plot"] = str(write_plan_figure(args.plot, episode, plans, args.joint))
+    if args.json:
+        _print_json(result)
+        return 0
+    print(f"{args.episode}: {args.joint} θ planned at each query (rad; min/max after s)")
+    for label, rows in summaries.items():
+        print(f"  {label}")
+        for r in rows:
+            print(
+                f"    {r['time_s']:6.2f} s  at {r['angle_rad']:5.2f}  plan {r['plan_first_rad']:5.2f} → "
+                f"min {r['plan_min_rad']:5.2f} (+{r['plan_min_after_s']:.2f} s), "
+                f"max {r['plan_max_rad']:5.2f} (+{r['plan_max_after_s']:.2f} s)"
+            )
+    for key in ("csv", "plot"):
+        if key in result:
+            print(f"  {key} saved to {result[key]}")
+    return 0
+
+
 def cmd_select(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -663,6 +700,26 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--html", type=Path, default=None, help="save a self-contained Meshcat replay here")
     replay.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
     replay.set_defaults(func=cmd_replay)
+
+    probe = subparsers.add_parser(
+        "probe",
+        help="what policies plan, open loop, from the recorded moments of an episode (a demonstration or a trial)",
+    )
+    probe.add_argument("episode", type=Path, help="an episode file with camera frames (collect, eval --record, drive)")
+    probe.add_argument("--policy", action="append", required=True, help="a checkpoint; repeat to compare policies")
+    probe.add_argument("--label", action="append", default=None, help="a name per --policy (default: file stems)")
+    probe.add_argument(
+        "--joint", choices=JOINT_NAMES, default="gripper", help="the joint summarised (default: gripper)"
+    )
+    probe.add_argument("--every", type=float, default=0.5, help="seconds between queries (default: 0.5)")
+    probe.add_argument("--start", type=float, default=0.0, help="time of the first query, s")
+    probe.add_argument(
+        "--force-scale", type=float, default=1.0, help="multiply the τ̂ the policy reads (0: no force input)"
+    )
+    probe.add_argument("--csv", type=Path, default=None, help="write the per-query summary here")
+    probe.add_argument("--plot", type=Path, default=None, help="plot the joint's plans over the episode (PNG)")
+    probe.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    probe.set_defaults(func=cmd_probe)
 
     evaluate = subparsers.add_parser(
         "eval", help="evaluate a policy (or replay demonstrations) trial by trial, judged stage by stage"

@@ -206,3 +206,43 @@ def test_run_shows_one_trial_and_saves_a_replay_page(checkpoint, tmp_path):
     assert set(summary["stages"]) == {"pick", "move", "place"} and summary["object"] == "canele"
     assert html.read_text().startswith("<!DOCTYPE html>")
     assert np.isfinite(summary["max_current_ratio"])
+
+
+def test_probe_plans_from_recorded_moments_and_scales_the_force_input(checkpoint, pick_place_collection, tmp_path):
+    from biact_drake.episodes import read_episode
+    from biact_drake.policy.probe import ProbeError, plan_along, plan_summary
+
+    _, jobs, _ = pick_place_collection
+    episode = read_episode(jobs[0].path)
+    policy = ActPolicy.load(checkpoint)
+    plans = plan_along(policy, episode, every_s=2.0, start_s=0.5)
+    assert [p.index for p in plans] == list(range(50, len(episode), 200))
+    third = plans[2]
+    direct = policy.predict(episode.follower[third.index], {c: episode.images[c][third.index] for c in policy.cameras})
+    np.testing.assert_array_equal(third.chunk, direct)
+    assert third.chunk.shape == (policy.chunk_size, 15)
+    # Without its force input a Bi-ACT policy plans from [θ, ω, 0].
+    blind = plan_along(policy, episode, every_s=2.0, start_s=0.5, force_scale=0.0)[2]
+    state = episode.follower[third.index].copy()
+    state[10:] = 0.0
+    direct = policy.predict(state, {c: episode.images[c][third.index] for c in policy.cameras})
+    np.testing.assert_array_equal(blind.chunk, direct)
+    assert not np.array_equal(blind.chunk, third.chunk)
+    rows = plan_summary(episode, plans, "gripper")
+    assert rows[2]["angle_rad"] == episode.follower[third.index, 4]
+    assert rows[2]["plan_min_rad"] == third.chunk[:, 4].min() <= rows[2]["plan_first_rad"]
+    with pytest.raises(ProbeError, match="before the first query"):
+        plan_along(policy, episode, start_s=100.0)
+    with pytest.raises(ProbeError, match="no frames"):
+        plan_along(policy, read_episode(jobs[0].path, images=False))
+
+    csv_path, png = tmp_path / "plans.csv", tmp_path / "plans.png"
+    args = ["probe", str(jobs[0].path), "--policy", str(checkpoint), "--policy", str(checkpoint)]
+    assert (
+        cli.main([*args, "--label", "a", "--label", "b", "--every", "2", "--csv", str(csv_path), "--plot", str(png)])
+        == 0
+    )
+    lines = csv_path.read_text().splitlines()
+    assert len(lines) == 1 + 2 * len(range(0, len(episode), 200)) and lines[1].startswith("a,")
+    assert png.stat().st_size > 10_000
+    assert cli.main([*args, "--label", "a", "--label", "a"]) == 2

@@ -7,7 +7,10 @@ keeps the one with the highest total success.
 
 The trials must not be the ones a study reports: by default they are the trained objects only
 (an unseen object stays unseen) at evaluation seed set 1, while ``biact-drake eval`` reports seed
-set 0. Candidates are checkpoint files, or a run directory, standing for its kept snapshots
+set 0. Success on the trained objects measures fit, much as validation loss does, and says little
+of the unseen objects (docs/results.md measures a case where it picks the most overfitted of
+three checkpoints); with more demonstrated objects, hold one out of training and select on it
+(``--objects``). Candidates are checkpoint files, or a run directory, standing for its kept snapshots
 (``RUN/snapshots/step_*.pt``, written by ``train --snapshot-every N``) and its best-validation
 checkpoint (``RUN/best.pt``). Each candidate's trials go to ``OUT/<candidate>/`` (the results
 files of ``eval``, resumable); ``OUT/selection.json`` and ``OUT/selection.md`` rank them.

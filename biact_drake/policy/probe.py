@@ -116,7 +116,9 @@ def plan_figure(episode: Episode, plans: Mapping[str, Sequence[Plan]], joint: st
     time = np.arange(len(episode)) / rate
     fig = Figure(figsize=(10, 3.6))
     ax = fig.add_subplot()
-    ax.plot(time, episode.action[:, j], "k--", linewidth=1, label="recorded command (the leader, or the policy that drove)")
+    ax.plot(
+        time, episode.action[:, j], "k--", linewidth=1, label="recorded command (the leader, or the policy that drove)"
+    )
     ax.plot(time, episode.follower[:, j], color="0.55", linewidth=1, label="follower")
     for i, (label, label_plans) in enumerate(plans.items()):
         colour = f"C{(i + 3) % 10}"  # red, purple, ... : clear of the grey and black of the recording

@@ -69,11 +69,12 @@ def select_checkpoint(
 ) -> dict:
     """Evaluates every candidate (``setup_and_jobs(path)`` gives its setup and its trials, drawn
     from evaluation seed set ``seed``, recorded with the results) into
-    ``out/<candidate_name>/`` and ranks them by total success. Ties go to the candidate trained
-    for fewer steps (then to the later one given): a policy that fits its trained objects no
-    better than an earlier one has had more steps to overfit them, and the trained objects, all
-    that selection may see, say nothing of the unseen ones. Writes ``out/selection.json`` and
-    ``out/selection.md`` and returns the selection."""
+    ``out/<candidate_name>/`` and ranks them by total success. Ties go to the later candidate in
+    the order given: for a run directory its best.pt over every snapshot (where closed-loop
+    success cannot tell them apart, validation loss decides), then the later snapshot. Fewer
+    steps is no better a tie-break: in the shipped policy's run the 10 000-step snapshot ties
+    with best.pt on the trained objects and places less of all nine. Writes
+    ``out/selection.json`` and ``out/selection.md`` and returns the selection."""
     out = Path(out)
     names = [candidate_name(p) for p in candidates]
     if not candidates:
@@ -100,7 +101,7 @@ def select_checkpoint(
                 "held_steps": summary["held_steps"],
             }
         )
-    best = max(range(len(rows)), key=lambda i: (rows[i]["total"], -rows[i]["step"], i))
+    best = max(range(len(rows)), key=lambda i: (rows[i]["total"], i))
     selection = {"selected": rows[best]["checkpoint"], "seed": seed, "candidates": rows}
     out.mkdir(parents=True, exist_ok=True)
     (out / "selection.json").write_text(json.dumps(selection, indent=1) + "\n")

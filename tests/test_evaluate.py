@@ -175,7 +175,7 @@ def test_select_ranks_a_runs_checkpoints_on_the_trained_objects_at_another_seed_
         trials = json.loads((out / candidate["name"] / "results.json").read_text())["trials"]
         assert {t["seed"] // 100000 for t in trials} == {(ev.EVAL_SEED_BASE // 100000) + 1}  # seed set 1
     totals = [c["total"] for c in selection["candidates"]]
-    expected = max(range(2), key=lambda i: (totals[i], -i))  # ties: the fewer steps
+    expected = max(range(2), key=lambda i: (totals[i], i))  # ties: the later candidate
     assert selection["selected"] == str(snapshots[expected])
     assert "(selected)" in (out / "selection.md").read_text()
     assert cli.main(["select", str(checkpoint), str(checkpoint), "--task", "pick_place", "--out", str(out)]) == 2

@@ -620,6 +620,17 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_job_arguments(parser: argparse.ArgumentParser) -> None:
+    """Where a command's jobs (episodes, trials) run: --workers and --ray."""
+    parser.add_argument("--workers", type=int, default=1, help="worker processes")
+    parser.add_argument(
+        "--ray",
+        default=None,
+        metavar="local|auto|ADDRESS",
+        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
+    )
+
+
 def _add_grasp_opening(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--grasp-opening",
@@ -666,13 +677,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     collect.add_argument("--episodes", type=int, default=50)
     collect.add_argument("--out", type=Path, required=True, help="directory of episode files")
-    collect.add_argument("--workers", type=int, default=1, help="worker processes")
-    collect.add_argument(
-        "--ray",
-        default=None,
-        metavar="local|auto|ADDRESS",
-        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
-    )
+    _add_job_arguments(collect)
     collect.add_argument(
         "--camera-size", type=_parse_image_size, default=None, help="camera HxW (default: CameraConfig's 360x640)"
     )
@@ -737,13 +742,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
     _add_execution_arguments(evaluate)
-    evaluate.add_argument("--workers", type=int, default=1, help="worker processes")
-    evaluate.add_argument(
-        "--ray",
-        default=None,
-        metavar="local|auto|ADDRESS",
-        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
-    )
+    _add_job_arguments(evaluate)
     evaluate.add_argument("--out", type=Path, default=Path("eval_results"), help="directory for the results")
     evaluate.add_argument("--record", action="store_true", help="also write every trial as an episode file")
     evaluate.add_argument(
@@ -783,13 +782,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
     sweep.add_argument("--vary", required=True, help="NAME=v1,v2,...: " + ", ".join(_sweep_factors()))
     _add_execution_arguments(sweep)
-    sweep.add_argument("--workers", type=int, default=1)
-    sweep.add_argument(
-        "--ray",
-        default=None,
-        metavar="local|auto|ADDRESS",
-        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
-    )
+    _add_job_arguments(sweep)
     sweep.add_argument("--out", type=Path, default=Path("sweep_results"))
     sweep.add_argument("--resume", action="store_true", help="keep finished trials of each value")
     sweep.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")
@@ -817,13 +810,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="evaluation seed set (default: 1, so that selection never sees the trials eval reports at seed set 0)",
     )
     _add_execution_arguments(select)
-    select.add_argument("--workers", type=int, default=1, help="worker processes")
-    select.add_argument(
-        "--ray",
-        default=None,
-        metavar="local|auto|ADDRESS",
-        help="run the jobs as Ray tasks: local (a cluster on this machine) | auto (the one `ray start` runs) | ADDRESS",
-    )
+    _add_job_arguments(select)
     select.add_argument("--out", type=Path, default=Path("select_results"))
     select.add_argument("--resume", action="store_true", help="keep finished trials of each candidate")
     select.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")

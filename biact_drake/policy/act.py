@@ -29,6 +29,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from biact_drake.config import NUM_JOINTS
 from biact_drake.policy.backbone import ResNet18Backbone
 from biact_drake.policy.config import PolicyConfig
 
@@ -218,6 +219,14 @@ class ACT(nn.Module):
         return self.action_head(self.decoder_norm(x)), mu, logvar
 
 
+def action_loss_weights(config: PolicyConfig) -> torch.Tensor:
+    """The (D,) per-dimension L1 weights of ``config``: 1 on θ and ω, ``force_loss_weight`` on τ."""
+    weights = torch.ones(config.state_dim)
+    if config.use_force:
+        weights[2 * NUM_JOINTS :] = config.force_loss_weight
+    return weights
+
+
 def chunk_loss(
     predicted: torch.Tensor,
     target: torch.Tensor,
@@ -225,15 +234,19 @@ def chunk_loss(
     mu: torch.Tensor | None,
     logvar: torch.Tensor | None,
     kl_weight: float,
+    dim_weights: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """L1 over the valid chunk elements + kl_weight · KL(q ‖ N(0, I)); returns the loss and its parts.
+    """Weighted L1 over the valid chunk elements + kl_weight · KL(q ‖ N(0, I)); returns the loss and its parts.
 
-    ``is_pad`` (B, k) marks steps past the episode's end; they contribute nothing. KL is summed over
-    the latent dimensions and averaged over the batch, as in ACT.
+    ``is_pad`` (B, k) marks steps past the episode's end; they contribute nothing. ``dim_weights``
+    (D,) weighs each action dimension's L1 (None: all 1); the L1 is the weighted mean, so weights
+    that are all equal give the plain mean. KL is summed over the latent dimensions and averaged
+    over the batch, as in ACT.
     """
     valid = ~is_pad[..., None]  # (B, k, 1); torch.where so that whatever a padded target holds stays out
-    error = torch.where(valid, (predicted - target).abs(), 0.0)
-    l1 = error.sum() / (valid.sum() * predicted.shape[-1]).clamp(min=1)
+    error = torch.where(valid, (predicted - target).abs(), 0.0)  # (B, k, D)
+    dim_weights = predicted.new_ones(predicted.shape[-1]) if dim_weights is None else dim_weights.to(predicted)
+    l1 = (error * dim_weights).sum() / (valid.sum() * dim_weights.sum()).clamp(min=1e-12)
     if mu is None:
         kl = predicted.new_zeros(())
     else:

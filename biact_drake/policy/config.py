@@ -78,6 +78,10 @@ class PolicyConfig:
     # --- Training ---
     # Loss = L1 over valid chunk elements + kl_weight · KL(q(z | state, actions) ‖ N(0, I)).
     kl_weight: float = 10.0
+    # Bi-ACT only: the weight of the five τ action outputs in the L1, against 1 for θ and ω (1: ACT's
+    # plain mean). Below 1 the shared network spends less of its fit on the object-dependent grip
+    # torques; the torques are still predicted and still drive the controller. w/o force ignores it.
+    force_loss_weight: float = 1.0
     # AdamW learning rate of everything but the backbone, and of the backbone.
     lr: float = 1e-5
     backbone_lr: float = 1e-5
@@ -174,6 +178,7 @@ class PolicyConfig:
         number("augment_state_noise", 0.0, 2.0)
         number("augment_force_noise", 0.0, 2.0)
         number("kl_weight", 0.0)
+        number("force_loss_weight", 0.0, low_open=True)
         number("lr", 0.0, low_open=True)
         number("backbone_lr", 0.0)
         number("weight_decay", 0.0)

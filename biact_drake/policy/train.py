@@ -22,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from biact_drake.episodes import list_episodes
-from biact_drake.policy.act import ACT, chunk_loss
+from biact_drake.policy.act import ACT, action_loss_weights, chunk_loss
 from biact_drake.policy.checkpoint import Checkpoint, CheckpointError, git_revision, load_checkpoint, save_checkpoint
 from biact_drake.policy.config import PolicyConfig, PolicyConfigError
 from biact_drake.policy.dataset import (
@@ -105,7 +105,9 @@ def train_step(
     """One optimiser step on a collated batch; returns the loss and its parts (floats)."""
     model.train()
     predicted, mu, logvar = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
-    loss, parts = chunk_loss(predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight)
+    loss, parts = chunk_loss(
+        predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight, action_loss_weights(config)
+    )
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if config.grad_clip_norm > 0:
@@ -122,7 +124,10 @@ def evaluate(model: ACT, dataset: EpisodeDataset, indices: list[list[int]], conf
     for batch_indices in indices:
         batch = to_device(stack_samples([dataset[i] for i in batch_indices]), device)
         predicted, mu, logvar = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
-        losses.append(chunk_loss(predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight)[1]["loss"])
+        loss, _ = chunk_loss(
+            predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight, action_loss_weights(config)
+        )
+        losses.append(loss.item())
     return float(np.mean(losses))
 
 

@@ -46,6 +46,8 @@ def test_yaml_file_and_unknown_keys(tmp_path):
         (dict(dropout=1.5), "dropout"),
         (dict(std_floor=0.0), "std_floor"),
         (dict(kl_weight=float("nan")), "kl_weight"),
+        (dict(force_loss_weight=0.0), "force_loss_weight"),
+        (dict(force_loss_weight=-1.0), "force_loss_weight"),
     ],
 )
 def test_invalid_values_are_rejected(fields, message):

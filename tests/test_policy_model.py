@@ -4,7 +4,7 @@ import pytest
 import torch
 from policy_support import tiny_config
 
-from biact_drake.policy.act import ACT, DecoderLayer, chunk_loss, sine_position_2d
+from biact_drake.policy.act import ACT, DecoderLayer, action_loss_weights, chunk_loss, sine_position_2d
 from biact_drake.policy.backbone import ResNet18Backbone
 
 
@@ -74,6 +74,27 @@ def test_padded_steps_are_masked_out_of_the_loss():
     torch.testing.assert_close(loss2, expected)
     loss2.backward()
     assert torch.all(predicted.grad[0, 3:] == 0)
+
+
+def test_force_loss_weight_scales_the_torque_outputs_only():
+    bi_act = action_loss_weights(tiny_config(use_force=True, force_loss_weight=0.2))
+    torch.testing.assert_close(bi_act, torch.tensor([1.0] * 10 + [0.2] * 5))
+    # w/o force has no τ outputs: its weights are all 1 whatever the field says.
+    torch.testing.assert_close(action_loss_weights(tiny_config(use_force=False, force_loss_weight=0.2)), torch.ones(10))
+
+    predicted = torch.randn(2, 4, 15, requires_grad=True)
+    target = torch.randn(2, 4, 15)
+    is_pad = torch.tensor([[False, False, True, True], [False] * 4])
+    loss, parts = chunk_loss(predicted, target, is_pad, None, None, kl_weight=10.0, dim_weights=bi_act)
+    error = (predicted - target).abs()[~is_pad]  # (valid steps, 15)
+    torch.testing.assert_close(loss, (error * bi_act).sum() / (len(error) * bi_act.sum()))
+    assert parts["l1"] == pytest.approx(loss.item())
+    # A τ element's gradient is 0.2 of a θ element's; weights of 1 give the unweighted mean.
+    loss.backward()
+    grad = predicted.grad[1, 0].abs()
+    torch.testing.assert_close(grad[10:], 0.2 * grad[:10].mean().expand(5))
+    plain, _ = chunk_loss(predicted, target, is_pad, None, None, 10.0, dim_weights=torch.ones(15))
+    torch.testing.assert_close(plain, error.mean())
 
 
 def test_kl_term_is_summed_over_latents_and_weighted():

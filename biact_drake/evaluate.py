@@ -500,6 +500,8 @@ def evaluate(
 
 
 TRIALS_LOG = "trials.jsonl"
+# The key of a trials-log line that records one run's wall seconds (not a trial).
+ELAPSED = "elapsed_s"
 
 
 def _signature(setup: EvalSetup) -> dict:
@@ -528,20 +530,30 @@ def run_evaluation(
     """Runs the jobs, appending each result to ``out/trials.jsonl`` as it finishes; returns
     (results, wall seconds). With ``resume`` the trials already in that file (of the same policy,
     task and configs, else an error) are kept and only the others run, so an interrupted
-    evaluation loses only the trials in progress. ``on_result(result, new)`` is called for each."""
+    evaluation loses only the trials in progress. ``on_result(result, new)`` is called for each.
+
+    The wall seconds are those of every run that wrote the results: each run that ran trials
+    appends its own time to the file (an ``{"elapsed_s": ...}`` line, also when interrupted), and a
+    resumed run adds them up, so a rate over all the trials stays a rate. A process killed outright
+    loses its share."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log = out / TRIALS_LOG
     signature = _signature(setup)
     done: dict[int, TrialResult] = {}
+    earlier_seconds = 0.0
     if log.exists() and resume:
         lines = log.read_text().splitlines()
         if lines and json.loads(lines[0]) != {"signature": signature}:
             raise EvaluationError(f"{log} holds trials of another evaluation (policy, task or configs differ)")
         for line in lines[1:]:
             try:
-                result = TrialResult(**json.loads(line))
-            except (json.JSONDecodeError, TypeError):  # a line cut off by the interruption
+                record = json.loads(line)
+                if record.keys() == {ELAPSED}:
+                    earlier_seconds += float(record[ELAPSED])
+                    continue
+                result = TrialResult(**record)
+            except (json.JSONDecodeError, TypeError, AttributeError):  # a line cut off by the interruption
                 continue
             if result.error is None:  # a failed trial runs again
                 done[result.index] = result
@@ -552,15 +564,21 @@ def run_evaluation(
     for result in results:
         if on_result:
             on_result(result, False)
+    todo = [job for job in jobs if job.index not in done]
     start = time.perf_counter()
     with log.open("a") as f:
-        for result in evaluate(setup, [job for job in jobs if job.index not in done], workers=workers, ray=ray):
-            f.write(json.dumps(dc.asdict(result)) + "\n")
-            f.flush()
-            results.append(result)
-            if on_result:
-                on_result(result, True)
-    return sorted(results, key=lambda r: r.index), time.perf_counter() - start
+        try:
+            for result in evaluate(setup, todo, workers=workers, ray=ray):
+                f.write(json.dumps(dc.asdict(result)) + "\n")
+                f.flush()
+                results.append(result)
+                if on_result:
+                    on_result(result, True)
+        finally:
+            elapsed = time.perf_counter() - start if todo else 0.0
+            if todo:
+                f.write(json.dumps({ELAPSED: elapsed}) + "\n")
+    return sorted(results, key=lambda r: r.index), earlier_seconds + elapsed
 
 
 def summarize_trials(results: Sequence[TrialResult], wall_seconds: float | None = None) -> dict:

@@ -113,7 +113,11 @@ def test_eval_writes_every_output_and_the_same_seed_gives_the_same_result(checkp
     assert episode.plant_positions is not None
 
     assert _eval(*common, "--out", str(tmp_path / "b")) == 0
-    capsys.readouterr()
+    first_wall = json.loads(capsys.readouterr().out)["wall_seconds"]
+    # A resumed evaluation keeps both trials, runs none, and reports the first run's time, not 0.
+    assert _eval(*common, "--out", str(tmp_path / "b"), "--resume") == 0
+    resumed = json.loads(capsys.readouterr().out)
+    assert resumed["trials"] == 2 and resumed["wall_seconds"] == pytest.approx(first_wall)
     a, b = (json.loads((tmp_path / d / "results.json").read_text())["trials"] for d in ("a", "b"))
     assert [t["seed"] for t in a] == [t["seed"] for t in b] == [ev.EVAL_SEED_BASE, ev.EVAL_SEED_BASE + 1]
     for ta, tb in zip(a, b, strict=True):

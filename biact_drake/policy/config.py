@@ -69,6 +69,9 @@ class PolicyConfig:
     # (multiplicative, ±augment_brightness; 0 disables). Applied to training batches only.
     augment_shift: float = 0.0
     augment_brightness: float = 0.0
+    # Colour jitter: each image's R, G and B scaled by independent factors in 1 ± augment_color
+    # (0 disables), so that an object's colour alone does not decide what the policy does.
+    augment_color: float = 0.0
     # Gaussian noise added to the follower state the network sees in training, in units of each
     # dimension's std: on θ and ω, and on τ (the force input) separately; 0 disables. The policy
     # then meets states a little off the demonstrations' without leaning on them.
@@ -175,6 +178,7 @@ class PolicyConfig:
         number("std_floor", 0.0, low_open=True)
         number("augment_shift", 0.0, 0.5)
         number("augment_brightness", 0.0, 1.0)
+        number("augment_color", 0.0, 1.0)
         number("augment_state_noise", 0.0, 2.0)
         number("augment_force_noise", 0.0, 2.0)
         number("kl_weight", 0.0)

@@ -211,8 +211,8 @@ def collate(items: Sequence[dict[str, torch.Tensor]], device: torch.device | str
 
 
 def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.Generator) -> torch.Tensor:
-    """Random shift (replicate-padded crop) and brightness jitter per image: (B, N, 3, H, W) in [0, 1]."""
-    if config.augment_shift == 0 and config.augment_brightness == 0:
+    """Random shift (replicate-padded crop), brightness jitter and colour jitter per image: (B, N, 3, H, W) in [0, 1]."""
+    if config.augment_shift == 0 and config.augment_brightness == 0 and config.augment_color == 0:
         return images
     batch, cameras, _, height, width = images.shape
     flat = images.flatten(0, 1)
@@ -228,6 +228,10 @@ def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.
         b = config.augment_brightness
         scale = 1 + (torch.rand(len(flat), generator=generator) * 2 - 1) * b
         flat = (flat * scale.to(flat.device)[:, None, None, None]).clamp_(0, 1)
+    if config.augment_color > 0:  # drawn after the others, so runs without it draw as before
+        c = config.augment_color
+        gains = 1 + (torch.rand(len(flat), 3, generator=generator) * 2 - 1) * c
+        flat = (flat * gains.to(flat.device)[:, :, None, None]).clamp_(0, 1)
     return flat.view(batch, cameras, 3, height, width)
 
 

@@ -1,5 +1,6 @@
 """Episode files, the training dataset, normalisation and augmentation."""
 
+import dataclasses as dc
 from pathlib import Path
 
 import h5py
@@ -165,6 +166,21 @@ def test_augmentation_is_seeded_and_keeps_range(episodes):
     assert not torch.equal(a, images)
     assert a.min() >= 0 and a.max() <= 1
     assert augment_images(images, tiny_config(), torch.Generator()) is images
+
+
+def test_colour_jitter_scales_each_channel_of_each_image_after_the_other_augmentations(episodes):
+    config = tiny_config(augment_shift=0.1, augment_brightness=0.3)
+    dataset = EpisodeDataset(episodes, config)
+    images = collate([dataset[i] for i in range(4)])["images"] * 0.5  # (4, N, 3, H, W), room below 1
+    plain = augment_images(images, config, torch.Generator().manual_seed(1))
+    coloured = augment_images(images, dc.replace(config, augment_color=0.3), torch.Generator().manual_seed(1))
+    # Shift and brightness draw first and are the same; then one gain per image and channel.
+    lit = plain > 0.01
+    gains = torch.where(lit, coloured / plain.clamp(min=1e-6), torch.nan).flatten(3).nanmedian(-1).values  # (4, N, 3)
+    torch.testing.assert_close(torch.where(lit, coloured, 0), torch.where(lit, plain * gains[..., None, None], 0))
+    assert gains.min() >= 0.7 - 1e-6 and gains.max() <= 1.3 + 1e-6
+    assert gains.std(-1).min() > 0  # the channels differ: a colour change, not brightness
+    assert coloured.min() >= 0 and coloured.max() <= 1
 
 
 def test_synthetic_images_have_the_asked_size():

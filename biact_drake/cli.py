@@ -463,27 +463,75 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_probe(args: argparse.Namespace) -> int:
     from biact_drake.episodes import read_episode
+    from biact_drake.policy.checkpoint import load_checkpoint
     from biact_drake.policy.inference import ActPolicy
-    from biact_drake.policy.probe import plan_along, plan_summary, write_plan_csv, write_plan_figure
+    from biact_drake.policy.probe import (
+        output_names,
+        plan_along,
+        plan_error,
+        plan_summary,
+        write_plan_csv,
+        write_plan_figure,
+    )
 
-    episode = read_episode(args.episode)
+    if len(args.episode) > 1 and not args.fit:
+        raise UserError("the per-query plan table is for one episode: give one, or --fit for several")
+    if args.fit and (args.csv or args.plot):
+        raise UserError("--csv and --plot write the per-query plan table, which --fit does not print")
     labels = args.label or [Path(p).stem for p in args.policy]
     if len(labels) != len(args.policy) or len(set(labels)) != len(labels):
         raise UserError(f"--label: give one distinct label per --policy ({len(args.policy)}), got {labels}")
-    plans, summaries = {}, {}
+    episodes = [read_episode(path) for path in args.episode]
+    names = [Path(path).name for path in args.episode]
+    plans, summaries, fits = {}, {}, {}
     for path, label in zip(args.policy, labels, strict=True):
-        policy = ActPolicy.load(path)
-        plans[label] = plan_along(policy, episode, every_s=args.every, start_s=args.start, force_scale=args.force_scale)
-        summaries[label] = plan_summary(episode, plans[label], args.joint)
-    result = {"episode": str(args.episode), "joint": args.joint, "force_scale": args.force_scale, "plans": summaries}
-    if args.csv:
-        result["csv"] = str(write_plan_csv(args.csv, summaries))
-    if args.plot:
-        result["plot"] = str(write_plan_figure(args.plot, episode, plans, args.joint))
+        checkpoint = load_checkpoint(path)
+        policy = ActPolicy.from_checkpoint(checkpoint, name=str(path))
+        runs = [
+            (e, plan_along(policy, e, every_s=args.every, start_s=args.start, force_scale=args.force_scale))
+            for e in episodes
+        ]
+        plans[label] = runs[0][1]
+        summaries[label] = plan_summary(episodes[0], plans[label], args.joint)
+        if args.fit:
+            error = plan_error(runs, policy.stats.action_std)
+            split = checkpoint.training or {}
+            fits[label] = {
+                "error": dict(zip(output_names(len(error)), error.round(4).tolist(), strict=True)),
+                "queries": sum(len(p) for _, p in runs),
+                # Which of the episodes the run held out (fit on those is the figure to compare by).
+                "held_out": sum(n in split.get("val_episodes", ()) for n in names),
+                "trained_on": sum(n in split.get("train_episodes", ()) for n in names),
+            }
+    if args.fit:
+        result = {"episodes": [str(p) for p in args.episode], "force_scale": args.force_scale, "fit": fits}
+    else:
+        result = {"episode": str(args.episode[0]), "joint": args.joint, "force_scale": args.force_scale}
+        result["plans"] = summaries
+        if args.csv:
+            result["csv"] = str(write_plan_csv(args.csv, summaries))
+        if args.plot:
+            result["plot"] = str(write_plan_figure(args.plot, episodes[0], plans, args.joint))
     if args.json:
         _print_json(result)
         return 0
-    print(f"{args.episode}: {args.joint} θ planned at each query (rad; min/max after s)")
+    if args.fit:
+        print(
+            f"open-loop error against the recorded commands, {len(episodes)} episode(s), "
+            "mean |plan − recorded| / the policy's action std (the training loss's units)"
+        )
+        for label, fit in fits.items():
+            print(
+                f"  {label} ({fit['queries']} queries; of the episodes {fit['held_out']} held out "
+                f"and {fit['trained_on']} trained on by its run)"
+            )
+            for kind in ("theta", "omega", "tau"):
+                values = [v for k, v in fit["error"].items() if k.startswith(kind + "_")]
+                if values:
+                    row = " ".join(f"{v:.3f}" for v in values)
+                    print(f"    {kind:5s} {row}  (mean {sum(values) / len(values):.3f})")
+        return 0
+    print(f"{args.episode[0]}: {args.joint} θ planned at each query (rad; min/max after s)")
     for label, rows in summaries.items():
         print(f"  {label}")
         for r in rows:
@@ -710,7 +758,12 @@ def build_parser() -> argparse.ArgumentParser:
         "probe",
         help="what policies plan, open loop, from the recorded moments of an episode (a demonstration or a trial)",
     )
-    probe.add_argument("episode", type=Path, help="an episode file with camera frames (collect, eval --record, drive)")
+    probe.add_argument(
+        "episode",
+        type=Path,
+        nargs="+",
+        help="an episode file with camera frames (collect, eval --record, drive); several with --fit",
+    )
     probe.add_argument("--policy", action="append", required=True, help="a checkpoint; repeat to compare policies")
     probe.add_argument("--label", action="append", default=None, help="a name per --policy (default: file stems)")
     probe.add_argument(
@@ -720,6 +773,12 @@ def build_parser() -> argparse.ArgumentParser:
     probe.add_argument("--start", type=float, default=0.0, help="time of the first query, s")
     probe.add_argument(
         "--force-scale", type=float, default=1.0, help="multiply the τ̂ the policy reads (0: no force input)"
+    )
+    probe.add_argument(
+        "--fit",
+        action="store_true",
+        help="print each output's open-loop error against the episodes' recorded commands instead "
+        "(on held-out demonstrations: how closely each policy fits the leader)",
     )
     probe.add_argument("--csv", type=Path, default=None, help="write the per-query summary here")
     probe.add_argument("--plot", type=Path, default=None, help="plot the joint's plans over the episode (PNG)")

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,6 +211,41 @@ def test_run_shows_one_trial_and_saves_a_replay_page(checkpoint, tmp_path):
     assert set(summary["stages"]) == {"pick", "move", "place"} and summary["object"] == "canele"
     assert html.read_text().startswith("<!DOCTYPE html>")
     assert np.isfinite(summary["max_current_ratio"])
+
+
+def test_the_probe_fit_compares_plans_with_the_recorded_commands(checkpoint, pick_place_collection, capsys):
+    from biact_drake.episodes import read_episode
+    from biact_drake.policy.checkpoint import load_checkpoint
+    from biact_drake.policy.probe import Plan, ProbeError, output_names, plan_error
+
+    _, jobs, _ = pick_place_collection
+    episode = read_episode(jobs[0].path, images=False)
+    k, n = 20, len(episode)
+    # Plans that are the recorded commands have no error; one 0.1 rad off in the elbow θ has 0.1
+    # there, also scaled; the steps a plan runs past the episode's end are not compared.
+    exact = [Plan(i, i / 100, episode.action[i : i + k].copy()) for i in (0, 300, 600)]
+    last = np.concatenate([episode.action[n - 5 :], np.full((k - 5, 15), 1e3)])
+    exact.append(Plan(n - 5, (n - 5) / 100, last))
+    np.testing.assert_allclose(plan_error([(episode, exact)]), 0.0, atol=1e-12)
+    off = [Plan(p.index, p.time_s, p.chunk.copy()) for p in exact]
+    for plan in off:
+        plan.chunk[:, 2] += 0.1
+    error = plan_error([(episode, off)])
+    assert error[2] == pytest.approx(0.1) and np.abs(np.delete(error, 2)).max() < 1e-12
+    scale = np.full(15, 0.5)
+    assert plan_error([(episode, off), (episode, exact)], scale)[2] == pytest.approx(0.1)  # pooled: half off
+    assert output_names(15)[2] == "theta_elbow" and output_names(10)[-1] == "omega_gripper"
+    with pytest.raises(ProbeError, match="no plans"):
+        plan_error([(episode, [])])
+
+    paths = [str(job.path) for job in jobs]
+    assert cli.main(["probe", *paths, "--policy", str(checkpoint), "--every", "1", "--fit", "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)["fit"][Path(checkpoint).stem]
+    assert list(fit["error"]) == output_names(15) and all(np.isfinite(v) and v > 0 for v in fit["error"].values())
+    held_out = len(load_checkpoint(checkpoint).training["val_episodes"])
+    assert fit["held_out"] == held_out and fit["held_out"] + fit["trained_on"] == 2
+    assert cli.main(["probe", *paths, "--policy", str(checkpoint)]) == 2  # the plan table is per episode
+    assert cli.main(["probe", paths[0], "--policy", str(checkpoint), "--fit", "--plot", "x.png"]) == 2
 
 
 def test_probe_plans_from_recorded_moments_and_scales_the_force_input(checkpoint, pick_place_collection, tmp_path):

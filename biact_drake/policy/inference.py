@@ -10,7 +10,7 @@ import torch
 
 from biact_drake.config import ARM_STATE_SIZE
 from biact_drake.policy.act import ACT
-from biact_drake.policy.checkpoint import load_checkpoint
+from biact_drake.policy.checkpoint import Checkpoint, load_checkpoint
 from biact_drake.policy.config import PolicyConfig
 from biact_drake.policy.dataset import images_to_tensor
 from biact_drake.policy.normalization import NormStats
@@ -55,10 +55,15 @@ class ActPolicy:
     ) -> ActPolicy:
         """Loads a checkpoint; ``use_force``/``image_size`` (height, width), if given, must match it."""
         checkpoint = load_checkpoint(path, use_force=use_force, image_size=image_size, map_location=device)
+        return cls.from_checkpoint(checkpoint, device, name=str(path))
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: Checkpoint, device: str | torch.device = "cpu", *, name: str = "ACT"):
+        """The policy of a loaded checkpoint (for a caller that also reads its training record)."""
         # The checkpoint holds the trained backbone: no ImageNet file is read.
         model = ACT(checkpoint.config, load_backbone_weights=False)
         model.load_state_dict(checkpoint.model)
-        return cls(model, checkpoint.stats, device, data=checkpoint.data, name=str(path))
+        return cls(model, checkpoint.stats, device, data=checkpoint.data, name=name)
 
     @property
     def chunk_size(self) -> int:

@@ -10,6 +10,10 @@ and keeps the chunk it plans at each. Two questions it answers directly:
 - Does an input matter there? ``force_scale`` multiplies the τ̂ the policy reads (0: none), so a
   Bi-ACT plan with and without its force input can be compared on the same frames.
 
+Along a demonstration the recorded commands are the leader's, what training fits:
+:func:`plan_error` is each output's open-loop error against them, the figure to compare runs by
+on held-out demonstrations (a run's checkpoint names its validation episodes).
+
 Nothing is simulated: the plans are what the policy would command next from each recorded moment,
 not what would then happen.
 """
@@ -63,6 +67,28 @@ def plan_along(
         frames = {name: episode.images[name][index] for name in policy.cameras}
         plans.append(Plan(index, index / rate, policy.predict(state, frames)))
     return plans
+
+
+def output_names(action_dim: int) -> list[str]:
+    """The names of a chunk's columns: θ, then ω, then (Bi-ACT) τ, per joint."""
+    kinds = ("theta", "omega", "tau")[: action_dim // NUM_JOINTS]
+    return [f"{kind}_{joint}" for kind in kinds for joint in JOINT_NAMES]
+
+
+def plan_error(runs: Sequence[tuple[Episode, Sequence[Plan]]], scale: np.ndarray | None = None) -> np.ndarray:
+    """(D,): each output's mean |planned − recorded command|, pooled over every plan's horizon of
+    every (episode, its plans) pair, in the episodes' units, or divided by ``scale`` (e.g. the
+    policy's ``stats.action_std``: the units of the training loss). A plan's steps past its
+    episode's end are not compared, as the training loss ignores its padded steps."""
+    errors = []
+    for episode, plans in runs:
+        for plan in plans:
+            recorded = episode.action[plan.index : plan.index + len(plan.chunk), : plan.chunk.shape[1]]
+            errors.append(np.abs(plan.chunk[: len(recorded)] - recorded))
+    if not errors:
+        raise ProbeError("no plans to compare")
+    error = np.concatenate(errors).mean(axis=0)
+    return error if scale is None else error / np.asarray(scale)[: len(error)]
 
 
 def joint_index(joint: str) -> int:

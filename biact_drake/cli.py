@@ -466,6 +466,7 @@ def cmd_probe(args: argparse.Namespace) -> int:
     from biact_drake.policy.checkpoint import load_checkpoint
     from biact_drake.policy.inference import ActPolicy
     from biact_drake.policy.probe import (
+        OUTPUT_KINDS,
         output_names,
         plan_along,
         plan_error,
@@ -491,8 +492,6 @@ def cmd_probe(args: argparse.Namespace) -> int:
             (e, plan_along(policy, e, every_s=args.every, start_s=args.start, force_scale=args.force_scale))
             for e in episodes
         ]
-        plans[label] = runs[0][1]
-        summaries[label] = plan_summary(episodes[0], plans[label], args.joint)
         if args.fit:
             error = plan_error(runs, policy.stats.action_std)
             split = checkpoint.training or {}
@@ -503,6 +502,9 @@ def cmd_probe(args: argparse.Namespace) -> int:
                 "held_out": sum(n in split.get("val_episodes", ()) for n in names),
                 "trained_on": sum(n in split.get("train_episodes", ()) for n in names),
             }
+        else:
+            plans[label] = runs[0][1]
+            summaries[label] = plan_summary(episodes[0], plans[label], args.joint)
     if args.fit:
         result = {"episodes": [str(p) for p in args.episode], "force_scale": args.force_scale, "fit": fits}
     else:
@@ -525,7 +527,7 @@ def cmd_probe(args: argparse.Namespace) -> int:
                 f"  {label} ({fit['queries']} queries; of the episodes {fit['held_out']} held out "
                 f"and {fit['trained_on']} trained on by its run)"
             )
-            for kind in ("theta", "omega", "tau"):
+            for kind in OUTPUT_KINDS:
                 values = [v for k, v in fit["error"].items() if k.startswith(kind + "_")]
                 if values:
                     row = " ".join(f"{v:.3f}" for v in values)

@@ -69,10 +69,13 @@ def plan_along(
     return plans
 
 
+# A chunk's column groups, in order (w/o force has the first two).
+OUTPUT_KINDS = ("theta", "omega", "tau")
+
+
 def output_names(action_dim: int) -> list[str]:
     """The names of a chunk's columns: θ, then ω, then (Bi-ACT) τ, per joint."""
-    kinds = ("theta", "omega", "tau")[: action_dim // NUM_JOINTS]
-    return [f"{kind}_{joint}" for kind in kinds for joint in JOINT_NAMES]
+    return [f"{kind}_{joint}" for kind in OUTPUT_KINDS[: action_dim // NUM_JOINTS] for joint in JOINT_NAMES]
 
 
 def plan_error(runs: Sequence[tuple[Episode, Sequence[Plan]]], scale: np.ndarray | None = None) -> np.ndarray:

@@ -140,11 +140,25 @@ def _policy_config_file(plan: ReproducePlan, task: str, variant: str, seed: int)
     return path
 
 
-def _trained(run_dir: Path, steps: int) -> bool:
+def _trained(run_dir: Path, steps: int, config_file: Path) -> bool:
+    """Whether the run has reached ``steps``. A run trained with another config than the plan's
+    (steps aside) is an error, not a completed stage: its results would be reported as this
+    plan's."""
     from biact_drake.policy.checkpoint import load_checkpoint
+    from biact_drake.policy.config import load_policy_config
+    from biact_drake.policy.train import config_differences
 
     last = run_dir / "last.pt"
-    return last.is_file() and load_checkpoint(last).step >= steps
+    if not last.is_file():
+        return False
+    checkpoint = load_checkpoint(last)
+    differ = config_differences(checkpoint.config, load_policy_config(config_file))
+    if differ:
+        raise UserError(
+            f"{last} was trained with another config than {config_file} (fields {differ}): "
+            "use another --out, or delete the run"
+        )
+    return checkpoint.step >= steps
 
 
 def _evaluated(eval_dir: Path, trials: int) -> bool:
@@ -190,7 +204,11 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
                 command.append("--resume")
             stages.append(
                 Stage(
-                    "train", f"train {name}", command, lambda d=run_dir: _trained(d, steps), logs / f"train_{name}.log"
+                    "train",
+                    f"train {name}",
+                    command,
+                    lambda d=run_dir, c=config_file: _trained(d, steps, c),
+                    logs / f"train_{name}.log",
                 )
             )
     for task in plan.tasks:

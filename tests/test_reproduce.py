@@ -81,3 +81,36 @@ def test_force_noise_in_the_plan_config_applies_to_bi_act_only(tmp_path):
     assert load_policy_config(out / "configs" / "pick_place_no_force_s0.yaml").augment_force_noise == 0.0
     with pytest.raises(UserError, match="pick_place_bi_act_s0.yaml differs"):
         plan_stages(ReproducePlan(out=out, tasks=("pick_place",), seeds=(0,), config=str(noisy)))
+
+
+def test_a_run_trained_with_another_config_is_not_a_completed_stage(tmp_path):
+    """A finished run under DIR/runs whose checkpoint has another config than the plan's (a
+    copied-in run, or one trained by hand) stops the plan instead of being reported as its."""
+    import numpy as np
+
+    from biact_drake.policy.checkpoint import Checkpoint, save_checkpoint
+    from biact_drake.policy.normalization import NormStats
+    from biact_drake.reproduce import ReproducePlan, plan_stages
+
+    plan_config = tmp_path / "plan.yaml"
+    plan_config.write_text(yaml.safe_dump(tiny_config(steps=5).to_dict()))
+    plan = ReproducePlan(out=tmp_path / "repro", tasks=("pick_place",), seeds=(0,), variants=("bi_act",))
+    plan.config = str(plan_config)
+    (train,) = [stage for stage in plan_stages(plan) if stage.kind == "train"]
+    assert not train.done()  # nothing trained yet
+
+    def trained_with(config):
+        stats = NormStats(np.zeros(15), np.ones(15), np.zeros(15), np.ones(15))
+        run = tmp_path / "repro" / "runs" / "pick_place_bi_act_s0"
+        run.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(run / "last.pt", Checkpoint(config=config, stats=stats, model={}, step=5, git_revision="x"))
+
+    trained_with(tiny_config(steps=5))
+    assert train.done()
+    trained_with(tiny_config(steps=9))  # continued to more steps: still this plan's run
+    assert train.done()
+    trained_with(tiny_config(steps=5, augment_color=0.3))
+    with pytest.raises(
+        UserError, match=r"another config than .*pick_place_bi_act_s0.yaml \(fields \['augment_color'\]\)"
+    ):
+        train.done()

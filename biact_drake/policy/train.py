@@ -131,7 +131,8 @@ def evaluate(model: ACT, dataset: EpisodeDataset, indices: list[list[int]], conf
     return float(np.mean(losses))
 
 
-def _same_except_steps(a: PolicyConfig, b: PolicyConfig) -> list[str]:
+def config_differences(a: PolicyConfig, b: PolicyConfig) -> list[str]:
+    """The fields in which two configs differ, steps aside (a run may be continued to more steps)."""
     return [f.name for f in dc.fields(PolicyConfig) if f.name != "steps" and getattr(a, f.name) != getattr(b, f.name)]
 
 
@@ -238,7 +239,7 @@ def train(
             raise FileNotFoundError(f"cannot resume: {last_path} does not exist")
         previous = load_checkpoint(last_path, map_location="cpu")
         if config is not None:
-            differ = _same_except_steps(previous.config, config)
+            differ = config_differences(previous.config, config)
             if differ:
                 raise PolicyConfigError(
                     f"cannot resume {last_path} with a different config (fields {differ}); only steps may change"

@@ -449,17 +449,23 @@ class ExecutionConfig(_Validated):
 
 
 def load_config(
-    schema: type, filename: str | Path | None = None, *, data: str | None = None, error: type[Exception] | None = None
+    schema: type,
+    filename: str | Path | None = None,
+    *,
+    data: str | None = None,
+    error: type[Exception] | None = None,
+    defaults=None,
 ):
     """Loads one of these config dataclasses from a YAML file or string (unknown keys are errors,
-    raised as ``error``, by default ConfigError) and validates it; with neither, the defaults."""
+    raised as ``error``, by default ConfigError) over ``defaults`` (by default the dataclass's)
+    and validates it; with neither file nor string, the defaults."""
     try:
         if data is not None:
-            config = yaml_load_typed(schema=schema, data=data)
+            config = yaml_load_typed(schema=schema, data=data, defaults=defaults)
         elif filename is not None:
-            config = yaml_load_typed(schema=schema, filename=str(filename))
+            config = yaml_load_typed(schema=schema, filename=str(filename), defaults=defaults)
         else:
-            config = schema()
+            config = schema() if defaults is None else defaults
     except RuntimeError as cause:  # yaml_load_typed reports unknown keys as RuntimeError
         raise (error or ConfigError)(str(cause)) from cause
     config.validate()

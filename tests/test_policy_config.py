@@ -31,6 +31,34 @@ def test_yaml_file_and_unknown_keys(tmp_path):
         load_policy_config(tmp_path / "absent.yaml")
 
 
+def test_a_config_based_on_another_states_only_what_differs(tmp_path):
+    import dataclasses as dc
+
+    cpu = load_policy_config("cpu")
+    recipe = tmp_path / "colour.yaml"
+    recipe.write_text("base: cpu\naugment_color: 0.3\naugment_force_noise: 0.5\n")
+    assert load_policy_config(recipe) == dc.replace(cpu, augment_color=0.3, augment_force_noise=0.5)
+    # A file base is found beside the file naming it, and may itself have a base.
+    (tmp_path / "sub").mkdir()
+    child = tmp_path / "sub" / "seed1.yaml"
+    child.write_text("base: ../colour.yaml\nseed: 1\n")
+    assert load_policy_config(child) == dc.replace(cpu, augment_color=0.3, augment_force_noise=0.5, seed=1)
+    assert load_policy_config(data="base: paper\nsteps: 5").image_width == 640
+    # What the base's fields must satisfy is checked on the result, and unknown keys stay errors.
+    with pytest.raises(PolicyConfigError, match="num_heads"):
+        load_policy_config(data="base: cpu\nhidden_dim: 100")
+    with pytest.raises(PolicyConfigError, match="chunk_sz"):
+        load_policy_config(data="base: cpu\nchunk_sz: 20")
+    with pytest.raises(FileNotFoundError, match="absent.yaml"):
+        load_policy_config(data="base: absent.yaml")
+    with pytest.raises(PolicyConfigError, match="base must name a config"):
+        load_policy_config(data="base: 3")
+    loop = tmp_path / "loop.yaml"
+    loop.write_text("base: loop.yaml\n")
+    with pytest.raises(PolicyConfigError, match="a cycle"):
+        load_policy_config(loop)
+
+
 @pytest.mark.parametrize(
     "fields, message",
     [

@@ -206,15 +206,48 @@ class PolicyConfig:
 def load_policy_config(name_or_path: str | Path | None = None, *, data: str | None = None) -> PolicyConfig:
     """A shipped config by name (``"paper"``, ``"cpu"``), a YAML file, or YAML text (``data=``).
 
-    With neither, the dataclass defaults.
+    With neither, the dataclass defaults. A YAML config may name another as its ``base:`` (a
+    shipped name, or a file, relative to the naming file's folder) and state only what differs::
+
+        base: cpu
+        augment_color: 0.3
     """
+    return _load_policy_config(name_or_path, data, chain=())
+
+
+# A chain longer than this is a cycle (a.yaml based on b.yaml based on a.yaml ...).
+_MAX_BASE_DEPTH = 8
+
+
+def _config_path(name_or_path: str | Path, relative_to: Path | None = None) -> Path:
+    if str(name_or_path) in SHIPPED_CONFIGS:
+        return _CONFIG_DIR / f"policy_{name_or_path}.yaml"
+    path = Path(name_or_path)
+    if relative_to is not None and not path.is_absolute():
+        path = relative_to / path
+    if not path.is_file():
+        raise FileNotFoundError(f"no policy config {str(name_or_path)!r}: neither one of {SHIPPED_CONFIGS} nor a file")
+    return path
+
+
+def _load_policy_config(name_or_path, data: str | None, chain: tuple[Path, ...]) -> PolicyConfig:
+    from pydrake.common.yaml import yaml_dump, yaml_load_data
+
+    path = None
     if data is None and name_or_path is not None:
-        path = (
-            _CONFIG_DIR / f"policy_{name_or_path}.yaml" if str(name_or_path) in SHIPPED_CONFIGS else Path(name_or_path)
-        )
-        if not path.is_file():
-            raise FileNotFoundError(f"no policy config {name_or_path!r}: neither one of {SHIPPED_CONFIGS} nor a file")
+        path = _config_path(name_or_path)
         data = path.read_text()
     if data is None:
         return PolicyConfig()
-    return load_config(PolicyConfig, data=data, error=PolicyConfigError)
+    mapping = yaml_load_data(data) if data.strip() else {}
+    if not isinstance(mapping, dict) or "base" not in mapping:
+        return load_config(PolicyConfig, data=data, error=PolicyConfigError)
+    base = mapping.pop("base")
+    where = str(path) if path is not None else "the config text"
+    if not isinstance(base, str) or not base:
+        raise PolicyConfigError(f"{where}: base must name a config ({SHIPPED_CONFIGS} or a file), got {base!r}")
+    if len(chain) >= _MAX_BASE_DEPTH:
+        raise PolicyConfigError(f"{where}: more than {_MAX_BASE_DEPTH} configs based on each other (a cycle?)")
+    base_path = _config_path(base, path.parent if path is not None else None)
+    defaults = _load_policy_config(base_path, None, chain=(*chain, base_path))
+    return load_config(PolicyConfig, data=yaml_dump(mapping), error=PolicyConfigError, defaults=defaults)

@@ -345,7 +345,9 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
         if task == "drawer":
             lines += ["", f"The paper: Bi-ACT {PAPER_DRAWER} % at every stage over 5 trials."]
         counts = ", ".join(f"{VARIANT_LABELS[v]} {len(p)}" for v, p in found.items())
-        lines += ["", f"Mean over the evaluated training seeds ({counts}); each run:", ""]
+        lines += ["", f"Mean over the evaluated training seeds ({counts}). Total success of each run:", ""]
+        lines += _per_run_table([p for payloads in found.values() for p in payloads])
+        lines += ["", "Each run over all objects:", ""]
         for variant, payloads in found.items():
             runs = []
             for payload in payloads:
@@ -354,6 +356,7 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
                     {
                         "label": payload["meta"].get("label"),
                         "success": s["success"],
+                        "total_by_object": {name: rates["total"] for name, rates in s["success_by_object"].items()},
                         "held_steps": s["held_steps"],
                         "max_current_ratio": s["max_current_ratio"],
                         "min_joint_margin_rad": s["min_joint_margin_rad"],
@@ -371,6 +374,18 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
     (plan.out / "results.md").write_text("\n".join(lines) + "\n")
     (plan.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _per_run_table(payloads: list[dict]) -> list[str]:
+    """Object × run table of total success (%): the seeds' spread per object, which the mean hides."""
+    labels = [p["meta"].get("label") or f"run {k}" for k, p in enumerate(payloads)]
+    lines = ["| object | " + " | ".join(labels) + " |", "|" + "---|" * (1 + len(labels))]
+    for name in payloads[0]["summary"]["success_by_object"]:
+        cells = [f"{100 * p['summary']['success_by_object'][name]['total']:.0f}" for p in payloads]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    totals = [f"{100 * p['summary']['success']['total']:.0f}" for p in payloads]
+    lines.append("| **all** | " + " | ".join(totals) + " |")
+    return lines
 
 
 def _describe_demonstrations(data: Path) -> str | None:

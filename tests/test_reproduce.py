@@ -42,6 +42,12 @@ def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
         assert set(by_object) == {"softball", "canele"}
     report = (out / "results.md").read_text()
     assert report.count("paper Bi-ACT / w/o force") == 1
+    # The object × run table: one column per run, one row per object and the total.
+    header = next(line for line in report.splitlines() if line.startswith("| object | Bi-ACT, seed 0 |"))
+    assert header.count("|") == 4
+    runs = summary["tasks"]["pick_place"]["bi_act"]["runs"]
+    assert set(runs[0]["total_by_object"]) == {"softball", "canele"}
+    assert "| **all** |" in report
     assert "Demonstrations: 2 episodes in" in report and "(foam_ball, softball), grasp opening fitted." in report
     assert (out / "results_pick_place.png").is_file() and (out / "summary.json").is_file()
     assert set(summary["stage_seconds"]) >= {"train pick_place_bi_act_s0", "eval pick_place_no_force_s0"}

@@ -212,7 +212,7 @@ def load_policy_config(name_or_path: str | Path | None = None, *, data: str | No
         base: cpu
         augment_color: 0.3
     """
-    return _load_policy_config(name_or_path, data, chain=())
+    return _load_policy_config(name_or_path, data, depth=0)
 
 
 # A chain longer than this is a cycle (a.yaml based on b.yaml based on a.yaml ...).
@@ -230,7 +230,7 @@ def _config_path(name_or_path: str | Path, relative_to: Path | None = None) -> P
     return path
 
 
-def _load_policy_config(name_or_path, data: str | None, chain: tuple[Path, ...]) -> PolicyConfig:
+def _load_policy_config(name_or_path, data: str | None, depth: int) -> PolicyConfig:
     from pydrake.common.yaml import yaml_dump, yaml_load_data
 
     path = None
@@ -246,8 +246,8 @@ def _load_policy_config(name_or_path, data: str | None, chain: tuple[Path, ...])
     where = str(path) if path is not None else "the config text"
     if not isinstance(base, str) or not base:
         raise PolicyConfigError(f"{where}: base must name a config ({SHIPPED_CONFIGS} or a file), got {base!r}")
-    if len(chain) >= _MAX_BASE_DEPTH:
+    if depth >= _MAX_BASE_DEPTH:
         raise PolicyConfigError(f"{where}: more than {_MAX_BASE_DEPTH} configs based on each other (a cycle?)")
     base_path = _config_path(base, path.parent if path is not None else None)
-    defaults = _load_policy_config(base_path, None, chain=(*chain, base_path))
+    defaults = _load_policy_config(base_path, None, depth=depth + 1)
     return load_config(PolicyConfig, data=yaml_dump(mapping), error=PolicyConfigError, defaults=defaults)

@@ -59,6 +59,8 @@ REPLAY_PREFIX = "replay:"
 TIME_CAP_FACTOR = 1.5
 # "At rest" for deciding a trial early: joint speeds and object speed below these for REST_TIME.
 REST_JOINT_SPEED, REST_OBJECT_SPEED, REST_TIME = 0.05, 0.005, 1.0
+# How often (simulated seconds) a running trial is judged: to end it early, and for first_success_s.
+CHECK_PERIOD = 0.5
 RESULTS_JSON, RESULTS_MD, RESULTS_CSV, RESULTS_PNG = "results.json", "results.md", "results.csv", "results.png"
 TOTAL = "total"
 
@@ -96,6 +98,10 @@ class TrialResult:
     # The oracle: RMS of the follower's θ against the demonstration's follower, per joint (rad).
     tracking_rms_rad: list[float] | None = None
     episode: str | None = None  # the recorded trial, with --record
+    # The first check (every CHECK_PERIOD of simulated time; the oracle only at its end) at which
+    # every stage held, or None. A trial with a time here that is not a success was a success
+    # once and undone by the policy before the time cap (e.g. a placed object taken away again).
+    first_success_s: float | None = None
     # Why the trial could not be run (a Ray worker lost twice, an exception); None when it ran.
     error: str | None = None
 
@@ -184,8 +190,11 @@ def check_cameras(policy, cameras: CameraConfig | None) -> CameraConfig:
     """The station's cameras for ``policy``: its training cameras, or ``cameras`` if they are the same.
 
     A station whose cameras differ from what the policy learned from (image size, pose, field of
-    view) is refused: the policy would see images it was never trained on.
+    view) is refused: the policy would see images it was never trained on. A policy that reads
+    no camera (a replayed action sequence) takes ``cameras``, or the defaults.
     """
+    if not policy.cameras:
+        return cameras or CameraConfig()
     trained = training_cameras(policy)
     if cameras is None:
         return trained
@@ -377,10 +386,10 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
     plant = station.GetSubsystemByName("plant")
     follower = _follower_joints(plant)
     start = time.perf_counter()
-    chunk = 0.5
     t = 0.0
+    first_success = None
     while t < cap - 1e-9:
-        t = min(cap, t + chunk)
+        t = min(cap, t + CHECK_PERIOD)
         simulator.AdvanceTo(t)
         if demonstration is not None:
             continue  # the oracle redoes the whole demonstration
@@ -388,6 +397,8 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         stages, positions = judge_run(
             task, job.object_name, station, context, judge_log.FindLog(context).sample_times(), states
         )
+        if first_success is None and all(stages.values()):
+            first_success = t
         speeds = states[:, plant.num_positions() + follower.velocity_indices]
         if _decided(task, stages, positions, speeds, rate):
             break
@@ -398,6 +409,8 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
 
     times = judge_log.FindLog(context).sample_times()
     stages, _ = judge_run(task, job.object_name, station, context, times, judge_log.FindLog(context).data().T)
+    if first_success is None and all(stages.values()):
+        first_success = float(context.get_time())
     counts = station.GetSubsystemByName("policy").counts(context)
     currents = fine_logs["current"].FindLog(context).data()
     q = fine_logs["plant_state"].FindLog(context).data().T[:, : plant.num_positions()]
@@ -444,6 +457,7 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         wall_seconds=wall,
         tracking_rms_rad=tracking,
         episode=episode_path,
+        first_success_s=first_success,
     )
 
 
@@ -608,6 +622,7 @@ def summarize_trials(results: Sequence[TrialResult], wall_seconds: float | None 
         "max_current_ratio": float(max(r.max_current_ratio for r in results)),
         "min_joint_margin_rad": float(min(r.min_joint_margin_rad for r in results)),
         "mean_duration_s": float(np.mean([r.duration_s for r in results])),
+        "undone": _undone(results, objects),
         "trial_wall_seconds": float(sum(r.wall_seconds for r in results)),
         "failed_trials": [
             {"index": r.index, "object": r.object_name, "seed": r.seed, "error": r.error} for r in failed
@@ -623,6 +638,19 @@ def summarize_trials(results: Sequence[TrialResult], wall_seconds: float | None 
         summary["wall_seconds"] = wall_seconds
         summary["trials_per_minute"] = 60.0 * len(results) / wall_seconds if wall_seconds > 0 else None
     return summary
+
+
+def _undone(results: Sequence[TrialResult], objects: list[str]) -> dict | None:
+    """Trials that were a success at some check and not at the end, in all and per object; None
+    where trials of an older version (no first_success_s, even on a success) are among them."""
+    if any(r.total and r.first_success_s is None for r in results):
+        return None
+    undone = [r for r in results if r.first_success_s is not None and not r.total]
+    return {
+        "trials": len(undone),
+        "by_object": {name: sum(r.object_name == name for r in undone) for name in objects},
+        "mean_first_success_s": float(np.mean([r.first_success_s for r in undone])) if undone else None,
+    }
 
 
 def write_results(out: str | Path, results: Sequence[TrialResult], summary: dict, meta: dict) -> dict[str, Path]:
@@ -667,6 +695,14 @@ def results_table(summary: dict, title: str = "") -> str:
     lines.append(
         f"| **all** | {summary['trials']} | " + " | ".join(_percent(summary["success"][s]) for s in stages) + " |"
     )
+    undone = summary.get("undone")
+    if undone and undone["trials"]:
+        where = ", ".join(f"{name} {n}" for name, n in undone["by_object"].items() if n)
+        lines += [
+            "",
+            f"{undone['trials']} trial(s) succeeded at some moment (at {undone['mean_first_success_s']:.1f} s "
+            f"on the mean) and were undone by the policy before the time cap: {where}.",
+        ]
     return "\n".join(lines)
 
 

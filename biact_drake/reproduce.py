@@ -358,12 +358,15 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
                         "success": s["success"],
                         "total_by_object": {name: rates["total"] for name, rates in s["success_by_object"].items()},
                         "held_steps": s["held_steps"],
+                        "undone": s.get("undone"),
                         "max_current_ratio": s["max_current_ratio"],
                         "min_joint_margin_rad": s["min_joint_margin_rad"],
                     }
                 )
                 rates = "  ".join(f"{stage} {100 * rate:.0f}" for stage, rate in s["success"].items())
-                lines.append(f"- {payload['meta'].get('label')}: {rates} (held steps {s['held_steps']})")
+                undone = s.get("undone")
+                undone = f", {undone['trials']} successes undone before the time cap" if undone else ""
+                lines.append(f"- {payload['meta'].get('label')}: {rates} (held steps {s['held_steps']}{undone})")
             task_summary[variant] = {"mean_by_object": means[variant], "runs": runs}
         lines.append("")
         summary["tasks"][task] = task_summary

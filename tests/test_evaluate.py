@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses as dc
 import json
 import os
 import subprocess
@@ -45,6 +46,35 @@ def test_the_oracle_redoes_every_demonstration(pick_place_collection, tmp_path):
         # The follower redoes the demonstration's motion within a few milliradians.
         assert max(result.tracking_rms_rad) < 0.02
         assert result.max_current_ratio < 1.0
+        assert result.first_success_s == pytest.approx(result.duration_s)  # the oracle: judged at its end
+
+
+def test_a_success_the_policy_undoes_is_reported_as_undone(pick_place_collection):
+    """A demonstration played forward and then backward (θ reversed, ω negated: the arm comes back,
+    closes on the placed ball and carries it to the stand) was a success once and is not at the
+    end: first_success_s says when, the summary counts it as undone, the table says so."""
+    from biact_drake.episodes import read_episode
+    from biact_drake.policy.oracle import ReplayPolicy
+
+    directory, _, _ = pick_place_collection
+    job = ev.plan_replay(directory, "pick_place")[0]
+    demonstration = read_episode(job.episode, images=False)
+    backward = demonstration.action[::-1].copy()
+    backward[:, 5:10] *= -1.0
+    policy = ReplayPolicy(np.concatenate([demonstration.action, backward]), name="forward, then backward")
+    duration = 2 * len(demonstration) / float(demonstration.attrs["record_rate_hz"])
+    setup = ev.EvalSetup(policy="forward-backward", task="pick_place", time_cap=duration)
+    result = ev.run_trial(setup, job, policy)
+    assert result.stages["pick"] and result.stages["move"] and not result.stages["place"]
+    assert result.first_success_s is not None
+    # Placed during the forward half (before the swing home), taken away in the backward half.
+    assert 3.0 < result.first_success_s <= len(demonstration) / 100 < result.duration_s
+    summary = ev.summarize_trials([result])
+    assert summary["undone"]["trials"] == 1 and summary["undone"]["by_object"] == {job.object_name: 1}
+    assert "1 trial(s) succeeded at some moment" in ev.results_table(summary)
+    # Trials written by an older version carry no first_success_s: no undone figure from them.
+    older = dc.replace(result, stages={"pick": True, "move": True, "place": True}, first_success_s=None)
+    assert ev.summarize_trials([older, result])["undone"] is None
 
 
 def test_the_oracle_takes_the_demonstrations_of_the_objects_and_count_asked_for(pick_place_collection):

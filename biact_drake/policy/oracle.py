@@ -25,6 +25,7 @@ class ReplayPolicy:
     """
 
     cameras: tuple[str, ...] = ()
+    training_data = None  # trained on nothing: the evaluation's defaults apply
 
     def __init__(self, actions: np.ndarray, chunk_size: int = 100, *, name: str = "replay"):
         actions = np.asarray(actions, dtype=np.float64)

@@ -292,10 +292,24 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
 
 def _execution(args: argparse.Namespace):
-    from biact_drake.config import ExecutionConfig
+    from biact_drake.config import ExecutionConfig, check_number
+    from biact_drake.tasks import get_task
 
+    stop = args.stop_after
+    if stop == "demonstration":
+        stop = get_task(args.task).duration_range[1]
+    elif stop is not None:
+        try:
+            stop = float(stop)
+        except ValueError:
+            raise UserError(f"--stop-after takes seconds or 'demonstration', got {stop!r}") from None
+        check_number("--stop-after", stop, low=0.0, low_open=True, error=UserError)
     return ExecutionConfig(
-        mode=args.mode, hold=args.hold, execute_steps=args.execute_steps, force_channel=args.force_channel
+        mode=args.mode,
+        hold=args.hold,
+        execute_steps=args.execute_steps,
+        force_channel=args.force_channel,
+        stop_after_s=stop,
     )
 
 
@@ -667,6 +681,13 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
         choices=FORCE_CHANNELS,
         default=defaults.force_channel,
         help="joints whose force channel follows a Bi-ACT policy's τ (default: all)",
+    )
+    parser.add_argument(
+        "--stop-after",
+        default=None,
+        metavar="SECONDS|demonstration",
+        help="stop the policy then and hold its last command until the trial ends; 'demonstration': at the "
+        "task's longest demonstration (the upper end of its duration range). Default: to the end",
     )
 
 

@@ -431,6 +431,13 @@ class ExecutionConfig(_Validated):
     position_margin: float = 0.25
     velocity_margin: float = 10.0
     torque_margin: float = 1.0
+    # s after the start at which the policy stops, as an operator pressing stop would: from then
+    # on it is not queried and the last command is held (θ and τ kept, ω = 0) while the
+    # simulation goes on. None: it commands until the run ends. ACT itself has no "done": a
+    # policy run past its demonstrations' length goes on moving, and may take back what it
+    # placed; stopping at the task's longest demonstration is ACT's own evaluation protocol
+    # (episodes as long as the demonstrations).
+    stop_after_s: float | None = None
 
     def validate(self):
         if self.mode not in EXECUTION_MODES:
@@ -446,6 +453,8 @@ class ExecutionConfig(_Validated):
         _scalar("execution.position_margin", self.position_margin, nonnegative=True)
         _scalar("execution.velocity_margin", self.velocity_margin, nonnegative=True)
         _scalar("execution.torque_margin", self.torque_margin, nonnegative=True)
+        if self.stop_after_s is not None:
+            _scalar("execution.stop_after_s", self.stop_after_s, positive=True)
 
 
 def load_config(

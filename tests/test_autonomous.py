@@ -11,7 +11,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, CameraConfig, ExecutionConfig, StationConfig
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, CameraConfig, ConfigError, ExecutionConfig, StationConfig
 from biact_drake.policy.ensembler import TemporalEnsembler
 from biact_drake.policy.system import PolicyError
 from biact_drake.station import MakeAutonomousStation
@@ -91,6 +91,26 @@ def test_chunk_mode_executes_only_execute_steps_of_each_chunk():
     station = _station(policy, ExecutionConfig(execute_steps=4))
     context, _ = _run(station, 0.4)
     assert station.GetSubsystemByName("policy").counts(context)["queries"] == 10
+
+
+@pytest.mark.parametrize("mode", ["chunk", "ensemble"])
+def test_a_stopped_policy_is_no_longer_queried_and_its_last_command_is_held(mode):
+    policy = ScriptedPolicy(chunk_size=10)
+    policy.cameras = ()
+    station = _station(policy, ExecutionConfig(mode=mode, stop_after_s=0.2), cameras=None)
+    context, logs = _run(station, 0.5, "leader_command")
+    counts = station.GetSubsystemByName("policy").counts(context)
+    assert counts["steps"] == 50  # every update counts; only the first 20 executed a command
+    assert policy.calls == counts["queries"] == (2 if mode == "chunk" else 20)
+    command = logs["leader_command"]
+    # The arm still moved up to the stop (the scripted chunks creep forward) and is held from then on.
+    moving, held = command[:200], command[201:]
+    assert np.ptp(moving[:, :NUM_JOINTS], axis=0).max() > 1e-3
+    np.testing.assert_array_equal(held[:, :NUM_JOINTS], np.tile(command[200, :NUM_JOINTS], (len(held), 1)))
+    np.testing.assert_array_equal(held[:, NUM_JOINTS : 2 * NUM_JOINTS], 0.0)
+    np.testing.assert_array_equal(held[:, 2 * NUM_JOINTS :], np.tile(command[200, 2 * NUM_JOINTS :], (len(held), 1)))
+    with pytest.raises(ConfigError, match="stop_after_s"):
+        ExecutionConfig(stop_after_s=0.0).validate()
 
 
 def test_first_order_hold_ramps_to_the_next_command_with_a_consistent_velocity():

@@ -83,9 +83,24 @@ def test_diagram_draws_both_stations(tmp_path):
         (["train", "--data", ".", "--out", "x", "--steps", "0"], "--steps"),
         (["bench", "autonomous", "--trials", "0"], "--trials"),
         (["drive", "--duration", "0"], "--duration"),
+        (["eval", "--policy", "x.pt", "--task", "pick_place", "--stop-after", "soon"], "--stop-after"),
+        (["eval", "--policy", "x.pt", "--task", "pick_place", "--stop-after", "-1"], "--stop-after"),
     ],
 )
 def test_a_bad_value_is_one_line_naming_the_flag(args, flag):
     result = run_cli(*args)
     assert result.returncode == 2, result.stderr
     assert flag in result.stderr and len(result.stderr.strip().splitlines()) == 1, result.stderr
+
+
+def test_stop_after_demonstration_is_the_tasks_longest_demonstration():
+    from biact_drake import cli
+    from biact_drake.tasks import get_task
+
+    parser = cli.build_parser()
+    for task in ("pick_place", "drawer"):
+        args = parser.parse_args(["eval", "--policy", "x.pt", "--task", task, "--stop-after", "demonstration"])
+        assert cli._execution(args).stop_after_s == get_task(task).duration_range[1]
+    args = parser.parse_args(["eval", "--policy", "x.pt", "--task", "drawer", "--stop-after", "12.5"])
+    assert cli._execution(args).stop_after_s == 12.5
+    assert cli._execution(parser.parse_args(["eval", "--policy", "x.pt", "--task", "drawer"])).stop_after_s is None

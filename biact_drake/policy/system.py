@@ -105,6 +105,9 @@ class BiActPolicySystem(LeafSystem):
     the ramp's increment per control period (see :func:`AddCommandHold`). A w/o-force policy
     (D = 10) commands τ = 0. ``counts`` holds :data:`COUNTERS`.
 
+    With ``execution.stop_after_s`` set, the updates from that time on neither query nor execute:
+    they hold the last command (θ and τ kept, ω = 0), as if an operator had pressed stop.
+
     Safety: a command that is not finite or lies outside ``limits`` never leaves the system; the
     last safe command is held (θ and τ kept, ω = 0), the step is counted in ``held_steps``, and
     the first such step of a run is logged as a warning. A chunk with a non-finite entry never
@@ -141,6 +144,8 @@ class BiActPolicySystem(LeafSystem):
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError(f"the policy period {self.period} s must be a whole multiple of the control period")
         self.control_steps = round(ratio)
+        # The first policy step that is not executed (None: none is skipped).
+        self.stop_step = None if execution.stop_after_s is None else round(execution.stop_after_s * execution.rate_hz)
         self.limits = limits
         initial_command = np.asarray(initial_command, dtype=float)
         if not self._safe(initial_command):
@@ -222,6 +227,15 @@ class BiActPolicySystem(LeafSystem):
         k, d = self.chunk_size, self.action_dim
         previous = np.array(context.get_discrete_state(self._command).value())
         chunk = np.array(context.get_discrete_state(self._chunk).value()).reshape(k, d)
+
+        if self.stop_step is not None and step >= self.stop_step:
+            target = previous.copy()
+            target[NUM_JOINTS : 2 * NUM_JOINTS] = 0.0
+            counters[_STEPS] += 1
+            state.get_mutable_discrete_state(self._command).set_value(target)
+            state.get_mutable_discrete_state(self._step).set_value(np.zeros(ARM_STATE_SIZE))
+            state.get_mutable_discrete_state(self._counters).set_value(counters)
+            return
 
         if self.execution.mode == "chunk":
             index = int(counters[_CHUNK_INDEX])

@@ -292,24 +292,15 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
 
 def _execution(args: argparse.Namespace):
-    from biact_drake.config import ExecutionConfig, check_number
-    from biact_drake.tasks import get_task
+    from biact_drake.config import ExecutionConfig
+    from biact_drake.evaluate import stop_time
 
-    stop = args.stop_after
-    if stop == "demonstration":
-        stop = get_task(args.task).duration_range[1]
-    elif stop is not None:
-        try:
-            stop = float(stop)
-        except ValueError:
-            raise UserError(f"--stop-after takes seconds or 'demonstration', got {stop!r}") from None
-        check_number("--stop-after", stop, low=0.0, low_open=True, error=UserError)
     return ExecutionConfig(
         mode=args.mode,
         hold=args.hold,
         execute_steps=args.execute_steps,
         force_channel=args.force_channel,
-        stop_after_s=stop,
+        stop_after_s=stop_time(args.task, args.stop_after),
     )
 
 
@@ -623,6 +614,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         steps=args.steps,
         checkpoint=args.checkpoint,
         mode=args.mode,
+        stop_after=args.stop_after,
         workers=args.workers,
         time_cap=args.time_cap,
     )
@@ -682,6 +674,10 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
         default=defaults.force_channel,
         help="joints whose force channel follows a Bi-ACT policy's τ (default: all)",
     )
+    _add_stop_after(parser)
+
+
+def _add_stop_after(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--stop-after",
         default=None,
@@ -919,6 +915,7 @@ def build_parser() -> argparse.ArgumentParser:
     repro.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")
     repro.add_argument("--checkpoint", choices=("best", "last"), default="best", help="which checkpoint to evaluate")
     repro.add_argument("--mode", choices=("chunk", "ensemble"), default="chunk", help="execution in evaluation")
+    _add_stop_after(repro)
     repro.add_argument("--workers", type=int, default=2, help="worker processes for collection and evaluation")
     repro.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")
     repro.add_argument("--stages", default=None, help="run only these stages (collect,train,eval,report)")

@@ -45,6 +45,7 @@ from biact_drake.config import (
     PerturbationConfig,
     RecorderConfig,
     StationConfig,
+    check_number,
     load_config,
 )
 from biact_drake.episodes import EPISODE_SUFFIX, list_episodes, read_episode, write_episode
@@ -796,6 +797,24 @@ def run_meta(setup: EvalSetup, *, label: str | None = None, seed: int | None = N
     except ImportError:  # pragma: no cover - torch is a dependency
         pass
     return meta
+
+
+STOP_AT_DEMONSTRATION = "demonstration"
+
+
+def stop_time(task: str, stop_after: str | float | None) -> float | None:
+    """``ExecutionConfig.stop_after_s`` for ``--stop-after``: seconds, or "demonstration" (the
+    task's longest demonstration, the upper end of its duration range), or None (never)."""
+    if stop_after is None:
+        return None
+    if stop_after == STOP_AT_DEMONSTRATION:
+        return float(get_task(task).duration_range[1])
+    try:
+        seconds = float(stop_after)
+    except ValueError:
+        raise UserError(f"--stop-after takes seconds or {STOP_AT_DEMONSTRATION!r}, got {stop_after!r}") from None
+    check_number("--stop-after", seconds, low=0.0, low_open=True, error=UserError)
+    return seconds
 
 
 def check_setup(setup: EvalSetup) -> None:

@@ -76,6 +76,7 @@ class ReproducePlan:
     steps: int | None = None  # override the config's training steps
     checkpoint: str = "best"  # which checkpoint of a run is evaluated: best (validation loss) or last
     mode: str = "chunk"
+    stop_after: str | None = None  # eval --stop-after: seconds, "demonstration", or None (never)
     workers: int = 2
     time_cap: float | None = None
     eval_seed: int = 0
@@ -161,15 +162,30 @@ def _trained(run_dir: Path, steps: int, config_file: Path) -> bool:
     return checkpoint.step >= steps
 
 
-def _evaluated(eval_dir: Path, trials: int) -> bool:
+def _evaluated(eval_dir: Path, trials: int, signature: dict) -> bool:
+    """Whether ``eval_dir`` holds all ``trials``; an evaluation begun with another execution or
+    time cap than ``signature``'s is refused rather than reported as the plan's."""
     path = eval_dir / "results.json"
+    log = eval_dir / "trials.jsonl"
+    if log.is_file():
+        with log.open() as lines:
+            first = json.loads(lines.readline() or "{}").get("signature", {})
+        differ = [key for key, value in signature.items() if first.get(key) != value]
+        if differ:
+            raise UserError(
+                f"{eval_dir} was evaluated with another {' and '.join(differ)} than this plan's: "
+                "give reproduce a new --out, or move that evaluation away"
+            )
     return path.is_file() and json.loads(path.read_text())["summary"]["trials"] == trials
 
 
 def plan_stages(plan: ReproducePlan) -> list[Stage]:
     """Every stage of the plan, in order, with the command that runs it and its completion test."""
+    from pydrake.common.yaml import yaml_dump_typed
+
     from biact_drake.collect import existing_summary, job_attributes, plan_collection
-    from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
+    from biact_drake.config import CameraConfig, ExecutionConfig, RecorderConfig, StationConfig
+    from biact_drake.evaluate import stop_time
     from biact_drake.policy.config import load_policy_config
     from biact_drake.tasks import get_task
     from biact_drake.tasks.objects import OBJECTS
@@ -226,13 +242,17 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
             command += ["--label", f"{VARIANT_LABELS[variant]}, seed {seed}"]
             if plan.time_cap is not None:
                 command += ["--time-cap", str(plan.time_cap)]
+            if plan.stop_after is not None:
+                command += ["--stop-after", str(plan.stop_after)]
+            execution = ExecutionConfig(mode=plan.mode, stop_after_s=stop_time(task, plan.stop_after))
+            signature = {"execution_config": yaml_dump_typed(execution), "time_cap": plan.time_cap}
             total = trials * len(objects)
             stages.append(
                 Stage(
                     "eval",
                     f"eval {name}",
                     command,
-                    lambda d=eval_dir, t=total: _evaluated(d, t),
+                    lambda d=eval_dir, t=total, g=signature: _evaluated(d, t, g),
                     logs / f"eval_{name}.log",
                 )
             )

@@ -120,3 +120,32 @@ def test_a_run_trained_with_another_config_is_not_a_completed_stage(tmp_path):
         UserError, match=r"another config than .*pick_place_bi_act_s0.yaml \(fields \['augment_color'\]\)"
     ):
         train.done()
+
+
+def test_an_evaluation_with_another_execution_is_not_a_completed_stage(tmp_path):
+    """reproduce --stop-after reaches the evaluation, and an evaluation begun without it (or with
+    another mode) stops the plan instead of being reported as the plan's."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from biact_drake.config import ExecutionConfig
+    from biact_drake.reproduce import ReproducePlan, plan_stages
+
+    def eval_stage(**kwargs):
+        plan = ReproducePlan(out=tmp_path, tasks=("pick_place",), seeds=(0,), variants=("bi_act",), **kwargs)
+        (stage,) = [stage for stage in plan_stages(plan) if stage.kind == "eval"]
+        return stage
+
+    stopped = eval_stage(stop_after="demonstration")
+    assert stopped.command[stopped.command.index("--stop-after") + 1] == "demonstration"
+    assert "--stop-after" not in eval_stage().command
+    log = tmp_path / "eval" / "pick_place_bi_act_s0" / "trials.jsonl"
+    log.parent.mkdir(parents=True)
+    signature = {"policy": "p.pt", "execution_config": yaml_dump_typed(ExecutionConfig()), "time_cap": None}
+    log.write_text(json.dumps({"signature": signature}) + "\n")
+    assert not eval_stage().done()  # begun with the plan's execution, not finished
+    with pytest.raises(UserError, match="another execution_config"):
+        stopped.done()
+    with pytest.raises(UserError, match="another execution_config"):
+        eval_stage(mode="ensemble").done()
+    with pytest.raises(UserError, match="another time_cap"):
+        eval_stage(time_cap=3.0).done()

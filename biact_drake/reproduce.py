@@ -351,6 +351,7 @@ def write_report(plan: ReproducePlan, timing: dict) -> dict:
         demonstrations = _describe_demonstrations(plan.out / "data" / task)
         if demonstrations:
             lines += [demonstrations, ""]
+        lines += [_describe_execution([p for payloads in found.values() for p in payloads]), ""]
         means = {variant: _mean_rates(payloads) for variant, payloads in found.items()}
         stages = list(next(iter(found.values()))[0]["summary"]["success"])
         header = "| object | " + " | ".join(f"{VARIANT_LABELS[v]} {s}" for v in means for s in stages)
@@ -409,6 +410,22 @@ def _per_run_table(payloads: list[dict]) -> list[str]:
     totals = [f"{100 * p['summary']['success']['total']:.0f}" for p in payloads]
     lines.append("| **all** | " + " | ".join(totals) + " |")
     return lines
+
+
+def _describe_execution(payloads: list[dict]) -> str:
+    """How the runs were executed in their evaluations: the mode and when the policy stopped."""
+    from biact_drake.config import ExecutionConfig, load_config
+
+    ways = set()
+    for payload in payloads:
+        text = payload["meta"].get("execution_config")
+        execution = load_config(ExecutionConfig, data=text) if text else ExecutionConfig()
+        stop = execution.stop_after_s
+        ways.add(
+            f"{execution.mode} mode, "
+            + ("the policy running to the time cap" if stop is None else f"the policy stopped at {stop:g} s")
+        )
+    return "Evaluated in " + " / ".join(sorted(ways)) + "."
 
 
 def _describe_demonstrations(data: Path) -> str | None:

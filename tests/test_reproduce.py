@@ -49,6 +49,7 @@ def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
     assert set(runs[0]["total_by_object"]) == {"softball", "canele"}
     assert "| **all** |" in report
     assert "Demonstrations: 2 episodes in" in report and "(foam_ball, softball), grasp opening fitted." in report
+    assert "Evaluated in chunk mode, the policy running to the time cap." in report
     assert (out / "results_pick_place.png").is_file() and (out / "summary.json").is_file()
     assert set(summary["stage_seconds"]) >= {"train pick_place_bi_act_s0", "eval pick_place_no_force_s0"}
 

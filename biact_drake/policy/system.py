@@ -229,10 +229,8 @@ class BiActPolicySystem(LeafSystem):
         chunk = np.array(context.get_discrete_state(self._chunk).value()).reshape(k, d)
 
         if self.stop_step is not None and step >= self.stop_step:
-            target = previous.copy()
-            target[NUM_JOINTS : 2 * NUM_JOINTS] = 0.0
             counters[_STEPS] += 1
-            state.get_mutable_discrete_state(self._command).set_value(target)
+            state.get_mutable_discrete_state(self._command).set_value(_held(previous))
             state.get_mutable_discrete_state(self._step).set_value(np.zeros(ARM_STATE_SIZE))
             state.get_mutable_discrete_state(self._counters).set_value(counters)
             return
@@ -278,14 +276,20 @@ class BiActPolicySystem(LeafSystem):
                 )
                 counters[_WARNED] = 1
             counters[_HELD] += 1
-            target = previous.copy()
-            target[NUM_JOINTS : 2 * NUM_JOINTS] = 0.0
+            target = _held(previous)
         ramp = (target - previous) / self.control_steps if self.execution.hold == "foh" else np.zeros(ARM_STATE_SIZE)
         counters[_STEPS] += 1
         state.get_mutable_discrete_state(self._command).set_value(target)
         state.get_mutable_discrete_state(self._step).set_value(ramp)
         state.get_mutable_discrete_state(self._chunk).set_value(np.asarray(chunk, dtype=float).ravel())
         state.get_mutable_discrete_state(self._counters).set_value(counters)
+
+
+def _held(command: np.ndarray) -> np.ndarray:
+    """``command`` held still: θ and τ kept, ω = 0 (the safety hold and the stop)."""
+    held = np.array(command, dtype=float)
+    held[NUM_JOINTS : 2 * NUM_JOINTS] = 0.0
+    return held
 
 
 def MakeCommandHold(initial_command: np.ndarray, control_period: float):

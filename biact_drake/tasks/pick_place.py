@@ -89,8 +89,11 @@ def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: st
     # Leave room for the operator to wait a moment for a grip (ScriptedGraspOperator.MAX_WAIT).
     total = rng.uniform(DURATION_RANGE[0] + 0.05, DURATION_RANGE[1] - 0.45)
     start = 0.2
-    nominal = np.array([1.3, 0.8, 1.2, 0.7, 1.6, 0.8, 0.5, 0.5, 1.0])  # approach … home
+    nominal = np.array([1.3, 0.8, 1.2, 0.7, 1.6, 0.8, 0.5, 0.5, 1.0])  # approach … swing home
     phases = nominal * rng.uniform(0.9, 1.1, size=nominal.size)
+    # The hand relaxes the gripper only once the arm is home (a fixed 0.3 s share, drawn from no
+    # random number, so that a seed's pose and path stay what they were before this phase existed).
+    phases = np.append(phases, 0.3)
     phases *= (total - start) / phases.sum()
 
     jitter = rng.uniform(-0.002, 0.002, size=2)
@@ -106,7 +109,9 @@ def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: st
     gripper_open = opening_for(grasp_opening, spec.diameter + rng.uniform(0.010, 0.014))
     place_xy = CIRCLE_XY + rng.uniform(-0.004, 0.004, size=2)
     # After the release the pads rise 2-3 cm clear of the placed object's top before the arm swings
-    # home: lower, the swing's fingers can brush the object (a 66 mm softball) off its place.
+    # home: lower, the swing's fingers can brush the object (a 66 mm softball) off its place. The
+    # gripper stays open through the swing: fingers closing while still beside the object can catch
+    # it and carry it off (a policy copying a closing return did so with the canelé).
     placed_top = spec.rest_height + grasp_offset(spec) + top_above_grip
     clear_z = max(release_z + lift, placed_top + PAD_HALF_LENGTH + rng.uniform(0.02, 0.03))
 
@@ -123,7 +128,8 @@ def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: st
         pose(place_xy, release_z, gripper_open),  # at the release height
         pose(place_xy, release_z, gripper_open),  # opening
         pose(place_xy, clear_z, gripper_open),  # clear of the object
-        home,
+        np.append(home[:-1], gripper_open),  # home, still open
+        home,  # the gripper relaxed
     ]
     times = start + np.concatenate([[0.0], np.cumsum(phases)])
     arm = WaypointPlan(times, points)

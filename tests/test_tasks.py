@@ -66,6 +66,22 @@ def test_trained_object_demonstrations_last_like_the_papers_and_succeed(trained_
         assert all(demo.stages.values()), (name, seed, demo.stages)
 
 
+def test_the_operator_keeps_the_gripper_open_until_the_arm_is_home(trained_demos):
+    """After the release the fingers stay open through the whole swing home, closing only there:
+    fingers closing beside the placed object can catch it on the way back."""
+    from biact_drake.tasks.pick_place import make_pick_place_plan
+
+    home = np.asarray(StationConfig().initial_positions)
+    for (name, seed), demo in trained_demos.items():
+        opening = make_pick_place_plan(name, seed, home).grasps[0].gripper_open
+        follower = demo.signals["follower_state"]
+        released = np.flatnonzero((demo.times > 5.0) & (follower[:, 4] > opening - 0.05))[0]
+        swinging = np.abs(follower[released:, 0] - home[0]) > 0.1  # the base still turning home
+        assert swinging.sum() > 30, (name, seed)  # the arm leaves the circle after the release
+        assert follower[released:, 4][swinging].min() > opening - 0.1, (name, seed)
+        assert follower[-1, 4] < opening - 0.3, (name, seed)  # and relaxes once home
+
+
 def grip_stiffness(demo) -> float:
     """Follower gripper reaction torque per radian squeezed past first contact, while carried.
 

@@ -92,7 +92,8 @@ def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: st
     nominal = np.array([1.3, 0.8, 1.2, 0.7, 1.6, 0.8, 0.5, 0.5, 1.0])  # approach … swing home
     phases = nominal * rng.uniform(0.9, 1.1, size=nominal.size)
     # The hand relaxes the gripper only once the arm is home (a fixed 0.3 s share, drawn from no
-    # random number, so that a seed's pose and path stay what they were before this phase existed).
+    # random number, so that a seed's object pose and waypoints stay what they were before this
+    # phase existed; the other phases shrink by 3.4 % to make room).
     phases = np.append(phases, 0.3)
     phases *= (total - start) / phases.sum()
 

@@ -93,7 +93,7 @@ def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: st
     phases = nominal * rng.uniform(0.9, 1.1, size=nominal.size)
     # The hand relaxes the gripper only once the arm is home (a fixed 0.3 s share, drawn from no
     # random number, so that a seed's object pose and waypoints stay what they were before this
-    # phase existed; the other phases shrink by 3.4 % to make room).
+    # phase existed; the other phases shrink by about 3 % to make room).
     phases = np.append(phases, 0.3)
     phases *= (total - start) / phases.sum()
 

@@ -299,6 +299,7 @@ def _execution(args: argparse.Namespace):
         mode=args.mode,
         hold=args.hold,
         execute_steps=args.execute_steps,
+        ensemble_rate=args.ensemble_rate,
         force_channel=args.force_channel,
         stop_after_s=stop_time(args.task, args.stop_after),
     )
@@ -669,6 +670,13 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
         "--execute-steps", type=int, default=defaults.execute_steps, help="chunk mode: commands per query (0: all k)"
     )
     parser.add_argument(
+        "--ensemble-rate",
+        type=float,
+        default=defaults.ensemble_rate,
+        metavar="M",
+        help="ensemble mode: chunks weigh exp(-M·i), i = 0 the oldest (default: ACT's 0.01; 0: all alike)",
+    )
+    parser.add_argument(
         "--force-channel",
         choices=FORCE_CHANNELS,
         default=defaults.force_channel,
@@ -995,7 +1003,15 @@ def _add_policy_commands(subparsers, bench_sub) -> None:
 
 # Numeric flags checked before any command runs: one line naming the flag, never a traceback.
 POSITIVE_FLAGS = ("duration", "trials", "drawer_trials", "episodes", "collect_episodes", "steps", "time_cap", "depth")
-NONNEGATIVE_FLAGS = ("seed", "workers", "execute_steps", "force_cutoff", "loader_workers", "snapshot_every")
+NONNEGATIVE_FLAGS = (
+    "seed",
+    "workers",
+    "execute_steps",
+    "ensemble_rate",
+    "force_cutoff",
+    "loader_workers",
+    "snapshot_every",
+)
 
 
 def check_flags(args: argparse.Namespace) -> None:

@@ -253,6 +253,23 @@ def test_the_ensembler_peeks_the_next_step_without_consuming_it():
     assert ensembler.peek(2) is None
 
 
+def test_ensemble_mode_weighs_the_chunks_at_the_configured_rate():
+    # Query n commands the waist to 0.01·n rad over its whole chunk. After query n the first-order
+    # hold ramps to the next step's command, the weighted mean of the nine chunks (of ten steps)
+    # that cover it so far: 0.01·(n − 4) with every chunk alike (m = 0), ≈ 0.01·(n − 8) when the
+    # oldest outweighs the rest (m = 20); the ramps differ by 0.04 rad throughout.
+    def waist_by_query(chunk, calls):
+        chunk[:, 0] = 0.01 * calls
+        return chunk
+
+    waist = {}
+    for m in (0.0, 20.0):
+        station = _station(ScriptedPolicy(corrupt=waist_by_query), ExecutionConfig(mode="ensemble", ensemble_rate=m))
+        _, logs = _run(station, 0.2, "leader_command")
+        waist[m] = logs["leader_command"][-50:, 0]
+    np.testing.assert_allclose(waist[0.0] - waist[20.0], 0.04, atol=1e-6)
+
+
 def test_a_command_just_past_a_joint_limit_is_clamped_to_it_not_held():
     def open_past_the_stop(chunk, calls):
         chunk[:, NUM_JOINTS - 1] = 2.78  # the gripper's stop is 2.75 rad (27.5 mm)

@@ -85,6 +85,7 @@ def test_diagram_draws_both_stations(tmp_path):
         (["drive", "--duration", "0"], "--duration"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--stop-after", "soon"], "--stop-after"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--stop-after", "-1"], "--stop-after"),
+        (["eval", "--policy", "x.pt", "--task", "pick_place", "--ensemble-rate", "-0.1"], "--ensemble-rate"),
     ],
 )
 def test_a_bad_value_is_one_line_naming_the_flag(args, flag):
@@ -104,3 +105,13 @@ def test_stop_after_demonstration_is_the_tasks_longest_demonstration():
     args = parser.parse_args(["eval", "--policy", "x.pt", "--task", "drawer", "--stop-after", "12.5"])
     assert cli._execution(args).stop_after_s == 12.5
     assert cli._execution(parser.parse_args(["eval", "--policy", "x.pt", "--task", "drawer"])).stop_after_s is None
+
+
+def test_the_ensemble_rate_reaches_the_execution_config():
+    from biact_drake import cli
+
+    parser = cli.build_parser()
+    for command in (["eval", "--policy", "x.pt"], ["run", "--object", "canele"]):
+        args = parser.parse_args([*command, "--task", "pick_place", "--mode", "ensemble", "--ensemble-rate", "0.1"])
+        assert cli._execution(args).ensemble_rate == 0.1
+    assert cli._execution(parser.parse_args(["eval", "--policy", "x.pt", "--task", "drawer"])).ensemble_rate == 0.01

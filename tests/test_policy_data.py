@@ -18,7 +18,14 @@ from biact_drake.episodes import (
     synthetic_episode,
     write_episode,
 )
-from biact_drake.policy.dataset import EpisodeDataset, augment_images, collate, resize_image, split_episodes
+from biact_drake.policy.dataset import (
+    EpisodeDataset,
+    augment_images,
+    collate,
+    hue_saturation_matrices,
+    resize_image,
+    split_episodes,
+)
 from biact_drake.policy.normalization import NormStats
 
 pytestmark = pytest.mark.usefixtures("torch_single_thread")
@@ -215,3 +222,32 @@ def test_state_noise_goes_where_its_fields_say():
     no_force = torch.zeros(256, 10)
     assert augment_state(no_force, tiny_config(use_force=False, augment_force_noise=0.5), generator) is no_force
     assert torch.equal(generator.get_state(), before)
+
+
+def test_hue_turns_colours_about_grey_and_saturation_fades_them_to_grey():
+    turn = hue_saturation_matrices(torch.tensor([2 * torch.pi / 3, 0.0, 0.7]), torch.tensor([1.0, 0.0, 1.0]))
+    red, white = torch.tensor([1.0, 0.0, 0.0]), torch.tensor([0.9, 0.9, 0.9])
+    torch.testing.assert_close(turn[0] @ red, torch.tensor([0.0, 1.0, 0.0]))  # a third of a turn: red → green
+    torch.testing.assert_close(turn[1] @ red, torch.full((3,), 1 / 3))  # saturation 0: its grey
+    torch.testing.assert_close(turn[2] @ white, white)  # grey stays grey under any turn
+    yellow = torch.tensor([0.95, 0.85, 0.2])
+    assert (turn[2] @ yellow).mean() == pytest.approx(yellow.mean())  # brightness kept
+    assert not torch.allclose(turn[2] @ yellow, yellow)
+
+
+def test_hue_and_saturation_jitter_draw_after_the_other_augmentations(episodes):
+    config = tiny_config(augment_shift=0.1, augment_color=0.3)
+    dataset = EpisodeDataset(episodes, config)
+    images = collate([dataset[i] for i in range(4)])["images"]
+    plain = augment_images(images, config, torch.Generator().manual_seed(1))
+    greyed = augment_images(images, dc.replace(config, augment_saturation=1.0), torch.Generator().manual_seed(1))
+    turned = augment_images(images, dc.replace(config, augment_hue=1.0), torch.Generator().manual_seed(1))
+    for jittered in (greyed, turned):  # brightness per pixel kept (up to clamping), colours changed
+        assert jittered.shape == images.shape and jittered.min() >= 0 and jittered.max() <= 1
+        assert not torch.allclose(jittered, plain)
+        inside = ((plain > 0.05) & (plain < 0.6)).all(2, keepdim=True)  # no channel clamped after mixing
+        torch.testing.assert_close(torch.where(inside, jittered, 0).mean(2), torch.where(inside, plain, 0).mean(2))
+    # a saturation factor in [0, 1] per image: each pixel moves straight towards its grey
+    chroma, faded = plain - plain.mean(2, keepdim=True), greyed - plain.mean(2, keepdim=True)
+    factor = (faded * chroma).sum(2).flatten(2).sum(-1) / (chroma**2).sum(2).flatten(2).sum(-1)  # (4, N)
+    assert factor.min() >= -1e-3 and factor.max() <= 1 + 1e-3 and factor.std() > 0

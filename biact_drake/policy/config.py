@@ -72,6 +72,12 @@ class PolicyConfig:
     # Colour jitter: each image's R, G and B scaled by independent factors in 1 ± augment_color
     # (0 disables), so that an object's colour alone does not decide what the policy does.
     augment_color: float = 0.0
+    # Hue and saturation jitter: each image's colours turned about the grey axis by an angle in
+    # ±augment_hue · 180° and their distance from grey scaled by a factor in [1 − augment_saturation,
+    # 1] (0 disables each; 1 and 1: any hue, down to grey). Unlike the per-channel gains, this can
+    # make a white object and a yellow one look alike, so that only shape and size tell them apart.
+    augment_hue: float = 0.0
+    augment_saturation: float = 0.0
     # Gaussian noise added to the follower state the network sees in training, in units of each
     # dimension's std: on θ and ω, and on τ (the force input) separately; 0 disables. The policy
     # then meets states a little off the demonstrations' without leaning on them.
@@ -179,6 +185,8 @@ class PolicyConfig:
         number("augment_shift", 0.0, 0.5)
         number("augment_brightness", 0.0, 1.0)
         number("augment_color", 0.0, 1.0)
+        number("augment_hue", 0.0, 1.0)
+        number("augment_saturation", 0.0, 1.0)
         number("augment_state_noise", 0.0, 2.0)
         number("augment_force_noise", 0.0, 2.0)
         number("kl_weight", 0.0)

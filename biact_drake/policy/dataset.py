@@ -211,8 +211,10 @@ def collate(items: Sequence[dict[str, torch.Tensor]], device: torch.device | str
 
 
 def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.Generator) -> torch.Tensor:
-    """Random shift (replicate-padded crop), brightness jitter and colour jitter per image: (B, N, 3, H, W) in [0, 1]."""
-    if config.augment_shift == 0 and config.augment_brightness == 0 and config.augment_color == 0:
+    """Random shift (replicate-padded crop), brightness, colour, hue and saturation jitter per image:
+    (B, N, 3, H, W) in [0, 1]."""
+    jitters = (config.augment_brightness, config.augment_color, config.augment_hue, config.augment_saturation)
+    if config.augment_shift == 0 and not any(jitters):
         return images
     batch, cameras, _, height, width = images.shape
     flat = images.flatten(0, 1)
@@ -232,7 +234,24 @@ def augment_images(images: torch.Tensor, config: PolicyConfig, generator: torch.
         c = config.augment_color
         gains = 1 + (torch.rand(len(flat), 3, generator=generator) * 2 - 1) * c
         flat = (flat * gains.to(flat.device)[:, :, None, None]).clamp_(0, 1)
+    if config.augment_hue > 0 or config.augment_saturation > 0:  # drawn last, for the same reason
+        angles = (torch.rand(len(flat), generator=generator) * 2 - 1) * config.augment_hue * torch.pi
+        saturations = 1 - torch.rand(len(flat), generator=generator) * config.augment_saturation
+        mixing = hue_saturation_matrices(angles, saturations).to(flat.device)
+        flat = torch.einsum("nij,njhw->nihw", mixing, flat).clamp_(0, 1)
     return flat.view(batch, cameras, 3, height, width)
+
+
+def hue_saturation_matrices(angles: torch.Tensor, saturations: torch.Tensor) -> torch.Tensor:
+    """(N, 3, 3) RGB maps that turn colours by ``angles`` (rad) about the grey axis (1, 1, 1) and
+    scale their distance from it by ``saturations``: grey stays grey, brightness (the channels'
+    mean) is kept, a turn of 2π/3 takes red to green."""
+    axis = torch.full((3,), 3**-0.5)
+    grey = torch.outer(axis, axis)  # projection onto the grey axis
+    cross = torch.tensor([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]]) * 3**-0.5  # [axis]×
+    cos, sin = angles.cos()[:, None, None], angles.sin()[:, None, None]
+    rotation = cos * torch.eye(3) + sin * cross + (1 - cos) * grey  # Rodrigues' formula
+    return grey + saturations[:, None, None] * (rotation - grey)
 
 
 def augment_state(state: torch.Tensor, config: PolicyConfig, generator: torch.Generator) -> torch.Tensor:

@@ -34,8 +34,10 @@ from pydrake.geometry import (
     DepthRenderCamera,
     LightParameter,
     MakeRenderEngineVtk,
+    PerceptionProperties,
     RenderCameraCore,
     RenderEngineVtkParams,
+    Rgba,
     Role,
     SceneGraph,
 )
@@ -54,6 +56,7 @@ from biact_drake.config import (
     StationConfig,
 )
 from biact_drake.station import ARM_ROLES, FOLLOWER, LEADER, PopulateStationModels, SceneHook
+from biact_drake.tasks.objects import OBJECTS
 
 OVERHEAD, GRIPPER = "overhead", "gripper"
 # The body the gripper camera rides on, in the follower's model instance.
@@ -171,6 +174,9 @@ def AddCameras(
                 if scene_graph.model_inspector().GetPerceptionProperties(geometry) is not None:
                     scene_graph.RemoveRole(source, geometry, Role.kPerception)
 
+    if perturbation.object_color is not None:
+        _paint_objects(render_plant, scene_graph, perturbation.object_color)
+
     to_poses = builder.AddNamedSystem("render_poses", MultibodyPositionToGeometryPose(render_plant, True))
     to_poses.render_plant = render_plant  # the Python reference the pitfall asks for
     builder.Connect(plant.get_state_output_port(), to_poses.get_input_port())
@@ -195,3 +201,22 @@ def AddCameras(
 def rgb_array(image: ImageRgba8U) -> np.ndarray:
     """A rendered image as a fresh (H, W, 3) uint8 RGB array (the episode files' layout)."""
     return np.array(image.data[:, :, :3], dtype=np.uint8, copy=True)
+
+
+def _paint_objects(render_plant: MultibodyPlant, scene_graph: SceneGraph, rgb) -> None:
+    """Gives every visual of the task objects in the rendering plant (the models named after
+    :data:`~biact_drake.tasks.objects.OBJECTS`) the diffuse colour ``rgb`` in the cameras' images."""
+    source, inspector = render_plant.get_source_id(), scene_graph.model_inspector()
+    for name in OBJECTS:
+        if not render_plant.HasModelInstanceNamed(name):
+            continue
+        for body_index in render_plant.GetBodyIndices(render_plant.GetModelInstanceByName(name)):
+            for geometry in render_plant.GetVisualGeometriesForBody(render_plant.get_body(body_index)):
+                properties = inspector.GetPerceptionProperties(geometry)
+                if properties is None:
+                    continue
+                painted = PerceptionProperties(properties)
+                painted.UpdateProperty("phong", "diffuse", Rgba(*rgb, 1.0))
+                # SceneGraph cannot replace perception properties in place: remove, then assign.
+                scene_graph.RemoveRole(source, geometry, Role.kPerception)
+                scene_graph.AssignRole(source, geometry, painted)

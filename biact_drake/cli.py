@@ -305,6 +305,22 @@ def _execution(args: argparse.Namespace):
     )
 
 
+def _perturbation(args: argparse.Namespace):
+    """The PerturbationConfig of eval's, sweep's and run's flags (``--object-color``)."""
+    from biact_drake.config import ConfigError, PerturbationConfig
+
+    text = getattr(args, "object_color", None)
+    if text is None:
+        return PerturbationConfig()
+    try:
+        color = [float(value) for value in text.split(",")]
+        perturbation = PerturbationConfig(object_color=color)
+        perturbation.validate()
+    except (ValueError, ConfigError) as error:
+        raise UserError(f"--object-color R,G,B: three numbers in [0, 1], got {text!r} ({error})") from None
+    return perturbation
+
+
 def _objects(task: str, text: str | None) -> list[str]:
     from biact_drake.tasks import get_task
     from biact_drake.tasks.objects import OBJECTS
@@ -366,6 +382,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         config=load_station_config(args.config),
         execution=_execution(args),
         time_cap=args.time_cap,
+        perturbation=_perturbation(args),
     )
     ev.check_setup(setup)
     meshcat = _open_meshcat(args)
@@ -426,6 +443,7 @@ def _eval_setup_and_jobs(args: argparse.Namespace, record_dir: Path | None = Non
         execution=_execution(args),
         record_dir=record_dir,
         time_cap=args.time_cap,
+        perturbation=_perturbation(args),
     )
     ev.check_setup(setup)
     if setup.is_replay:
@@ -685,6 +703,15 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
     _add_stop_after(parser)
 
 
+def _add_object_color(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--object-color",
+        default=None,
+        metavar="R,G,B",
+        help="probe: the object in this colour (0-1 each) in the cameras' images only (default: its own)",
+    )
+
+
 def _add_stop_after(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--stop-after",
@@ -828,6 +855,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
     _add_execution_arguments(evaluate)
+    _add_object_color(evaluate)
     _add_job_arguments(evaluate)
     evaluate.add_argument("--out", type=Path, default=Path("eval_results"), help="directory for the results")
     evaluate.add_argument("--record", action="store_true", help="also write every trial as an episode file")
@@ -852,6 +880,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999): the object's pose")
     run.add_argument("--time-cap", type=float, default=None, help="seconds (default: 1.5 × the longest demonstration)")
     _add_execution_arguments(run)
+    _add_object_color(run)
     run.add_argument("--meshcat", action="store_true", help="show the trial in Meshcat (prints the URL)")
     run.add_argument("--html", type=Path, default=None, help="save a self-contained Meshcat replay here")
     run.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
@@ -868,6 +897,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--seed", type=int, default=0, help="evaluation seed set (0-9999)")
     sweep.add_argument("--vary", required=True, help="NAME=v1,v2,...: " + ", ".join(_sweep_factors()))
     _add_execution_arguments(sweep)
+    _add_object_color(sweep)
     _add_job_arguments(sweep)
     sweep.add_argument("--out", type=Path, default=Path("sweep_results"))
     sweep.add_argument("--resume", action="store_true", help="keep finished trials of each value")

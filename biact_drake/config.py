@@ -353,8 +353,8 @@ CEILING_LIGHT_INTENSITY, HEADLIGHT_INTENSITY = 0.8, 0.4
 class PerturbationConfig(_Validated):
     """Changes to an evaluation trial for robustness studies; every default changes nothing.
 
-    Each field changes only what it names: the lights and cameras only the rendered images, the
-    object's offset and mass only the object, the torque noise only the τ̂ the policy reads. The
+    Each field changes only what it names: the lights, cameras and object colour only the rendered
+    images, the object's offset and mass only the object, the torque noise only the τ̂ the policy reads. The
     communication delay is the controller's (``controller.communication_delay``).
     """
 
@@ -368,6 +368,9 @@ class PerturbationConfig(_Validated):
     object_offset: list[float] = _vector(0.0, 0.0)
     # Multiplies the mass (and inertia) of every body of the object.
     object_mass_scale: float = 1.0
+    # The object's colour in the cameras' images (R, G, B in [0, 1]; None: its own). The physics and
+    # Meshcat are unchanged: a probe of whether a policy tells the objects apart by colour.
+    object_color: list[float] | None = None
     # Standard deviation (N·m) of Gaussian noise added, per policy step, to the τ̂ the policy reads.
     torque_noise: float = 0.0
     noise_seed: int = 0
@@ -383,6 +386,11 @@ class PerturbationConfig(_Validated):
         if math.hypot(*self.light_direction) < 1e-9:
             raise ConfigError("perturbation.light_direction must be nonzero")
         _scalar("perturbation.object_mass_scale", self.object_mass_scale, positive=True)
+        if self.object_color is not None:
+            if len(self.object_color) != 3:
+                raise ConfigError(f"perturbation.object_color needs 3 values (R, G, B), got {len(self.object_color)}")
+            for value in self.object_color:
+                check_number("perturbation.object_color", value, low=0.0, high=1.0)
         _scalar("perturbation.torque_noise", self.torque_noise, nonnegative=True)
         if not isinstance(self.noise_seed, int):
             raise ConfigError(f"perturbation.noise_seed must be an integer, got {self.noise_seed!r}")

@@ -86,6 +86,8 @@ def test_diagram_draws_both_stations(tmp_path):
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--stop-after", "soon"], "--stop-after"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--stop-after", "-1"], "--stop-after"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--ensemble-rate", "-0.1"], "--ensemble-rate"),
+        (["eval", "--policy", "x.pt", "--task", "pick_place", "--object-color", "1,0"], "--object-color"),
+        (["run", "--policy", "x.pt", "--object-color", "0.5,0.5,2"], "--object-color"),
     ],
 )
 def test_a_bad_value_is_one_line_naming_the_flag(args, flag):
@@ -115,3 +117,14 @@ def test_the_ensemble_rate_reaches_the_execution_config():
         args = parser.parse_args([*command, "--task", "pick_place", "--mode", "ensemble", "--ensemble-rate", "0.1"])
         assert cli._execution(args).ensemble_rate == 0.1
     assert cli._execution(parser.parse_args(["eval", "--policy", "x.pt", "--task", "drawer"])).ensemble_rate == 0.01
+
+
+def test_the_object_color_reaches_the_perturbation_and_nothing_else_changes_without_it():
+    from biact_drake import cli
+    from biact_drake.config import PerturbationConfig
+
+    parser = cli.build_parser()
+    for command in (["eval", "--policy", "x.pt"], ["run", "--object", "canele"], ["sweep", "--vary", "mass=1"]):
+        args = parser.parse_args([*command, "--task", "pick_place", "--object-color", "0.95,0.85,0.2"])
+        assert cli._perturbation(args) == PerturbationConfig(object_color=[0.95, 0.85, 0.2])
+    assert cli._perturbation(parser.parse_args(["eval", "--policy", "x.pt", "--task", "drawer"])).is_neutral

@@ -69,6 +69,20 @@ def test_a_camera_offset_moves_the_picture_only():
     np.testing.assert_array_equal(still_run["plant_state"], moved_run["plant_state"])
 
 
+def test_an_object_color_paints_the_object_in_the_images_only():
+    _, own, own_run = _run(seconds=0.01)
+    _, blue, blue_run = _run(perturbation=PerturbationConfig(object_color=[0.0, 0.0, 1.0]), seconds=0.01)
+    changed = np.abs(blue.astype(int) - own.astype(int)).sum(-1) > 30  # the foam ball's pixels, (H, W)
+    assert 0 < changed.mean() < 0.05  # the ball, not the scene
+    blueness = blue[changed][:, 2].astype(int) - blue[changed][:, 0]  # B − R: the yellow ball painted blue
+    assert np.median(blueness) > 50 and np.median(own[changed][:, 2].astype(int) - own[changed][:, 0]) < -50
+    np.testing.assert_array_equal(own_run["plant_state"], blue_run["plant_state"])
+    with pytest.raises(ValueError, match="object_color"):
+        PerturbationConfig(object_color=[0.5, 1.5, 0.0]).validate()
+    with pytest.raises(ValueError, match="3 values"):
+        PerturbationConfig(object_color=[0.5, 0.5]).validate()
+
+
 def test_the_delay_postpones_the_command_by_exactly_its_length():
     def first_response(delay_ms):
         config = StationConfig()

@@ -354,8 +354,8 @@ class PerturbationConfig(_Validated):
     """Changes to an evaluation trial for robustness studies; every default changes nothing.
 
     Each field changes only what it names: the lights, cameras and object colour only the rendered
-    images, the object's offset and mass only the object, the torque noise only the τ̂ the policy reads. The
-    communication delay is the controller's (``controller.communication_delay``).
+    images, the object's offset and mass only the object, the torque noise only the τ̂ the policy
+    reads. The communication delay is the controller's (``controller.communication_delay``).
     """
 
     # Multiplies the intensity of every light of the rendering scene.

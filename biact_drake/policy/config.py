@@ -75,7 +75,8 @@ class PolicyConfig:
     # Hue and saturation jitter: each image's colours turned about the grey axis by an angle in
     # ±augment_hue · 180° and their distance from grey scaled by a factor in [1 − augment_saturation,
     # 1] (0 disables each; 1 and 1: any hue, down to grey). Unlike the per-channel gains, this can
-    # make a white object and a yellow one look alike, so that only shape and size tell them apart.
+    # make a white object and a yellow one look alike in hue; it keeps each pixel's brightness (the
+    # channels' mean), which only augment_brightness varies.
     augment_hue: float = 0.0
     augment_saturation: float = 0.0
     # Gaussian noise added to the follower state the network sees in training, in units of each

@@ -169,10 +169,8 @@ def AddCameras(
         )
     if not cameras.show_leader and LEADER in instances:
         source = render_plant.get_source_id()
-        for body_index in render_plant.GetBodyIndices(instances[LEADER]):
-            for geometry in render_plant.GetVisualGeometriesForBody(render_plant.get_body(body_index)):
-                if scene_graph.model_inspector().GetPerceptionProperties(geometry) is not None:
-                    scene_graph.RemoveRole(source, geometry, Role.kPerception)
+        for geometry, _ in _perceived_geometries(render_plant, scene_graph, instances[LEADER]):
+            scene_graph.RemoveRole(source, geometry, Role.kPerception)
 
     if perturbation.object_color is not None:
         _paint_objects(render_plant, scene_graph, perturbation.object_color)
@@ -206,17 +204,24 @@ def rgb_array(image: ImageRgba8U) -> np.ndarray:
 def _paint_objects(render_plant: MultibodyPlant, scene_graph: SceneGraph, rgb) -> None:
     """Gives every visual of the task objects in the rendering plant (the models named after
     :data:`~biact_drake.tasks.objects.OBJECTS`) the diffuse colour ``rgb`` in the cameras' images."""
-    source, inspector = render_plant.get_source_id(), scene_graph.model_inspector()
+    source = render_plant.get_source_id()
     for name in OBJECTS:
         if not render_plant.HasModelInstanceNamed(name):
             continue
-        for body_index in render_plant.GetBodyIndices(render_plant.GetModelInstanceByName(name)):
-            for geometry in render_plant.GetVisualGeometriesForBody(render_plant.get_body(body_index)):
-                properties = inspector.GetPerceptionProperties(geometry)
-                if properties is None:
-                    continue
-                painted = PerceptionProperties(properties)
-                painted.UpdateProperty("phong", "diffuse", Rgba(*rgb, 1.0))
-                # SceneGraph cannot replace perception properties in place: remove, then assign.
-                scene_graph.RemoveRole(source, geometry, Role.kPerception)
-                scene_graph.AssignRole(source, geometry, painted)
+        instance = render_plant.GetModelInstanceByName(name)
+        for geometry, properties in _perceived_geometries(render_plant, scene_graph, instance):
+            painted = PerceptionProperties(properties)
+            painted.UpdateProperty("phong", "diffuse", Rgba(*rgb, 1.0))
+            # SceneGraph cannot replace perception properties in place: remove, then assign.
+            scene_graph.RemoveRole(source, geometry, Role.kPerception)
+            scene_graph.AssignRole(source, geometry, painted)
+
+
+def _perceived_geometries(plant: MultibodyPlant, scene_graph: SceneGraph, instance):
+    """(geometry id, perception properties) of each visual of ``instance``'s bodies that the cameras see."""
+    inspector = scene_graph.model_inspector()
+    for body_index in plant.GetBodyIndices(instance):
+        for geometry in plant.GetVisualGeometriesForBody(plant.get_body(body_index)):
+            properties = inspector.GetPerceptionProperties(geometry)
+            if properties is not None:
+                yield geometry, properties

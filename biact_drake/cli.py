@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from biact_drake.collect import OBJECT_COLORINGS
 from biact_drake.config import JOINT_NAMES, load_station_config
 from biact_drake.errors import UserError
 from biact_drake.tasks import TASKS
@@ -264,7 +265,9 @@ def cmd_collect(args: argparse.Namespace) -> int:
     default_objects = DEFAULT_OBJECT if args.task == "drawer" else ",".join(TRAINED_OBJECTS)
     objects = [name.strip() for name in (args.objects or default_objects).split(",") if name.strip()]
     try:
-        jobs = plan_collection(args.task, objects, args.episodes, args.out, args.seed, args.grasp_opening)
+        jobs = plan_collection(
+            args.task, objects, args.episodes, args.out, args.seed, args.grasp_opening, args.object_colors
+        )
     except ValueError as error:
         print(f"biact-drake collect: {error}", file=sys.stderr)
         return 2
@@ -785,6 +788,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     collect.add_argument("--seed", type=int, default=0)
     _add_grasp_opening(collect)
+    collect.add_argument(
+        "--object-colors",
+        choices=OBJECT_COLORINGS,
+        default="own",
+        help="the objects' colour in the cameras' images: their own (default) | random, a colour per episode",
+    )
     collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     collect.add_argument("--json", action="store_true")
     collect.set_defaults(func=cmd_collect)

@@ -6,6 +6,11 @@ that is already complete is kept and skipped, so an interrupted collection resum
 stopped; an incomplete one (``*.partial``, or a truncated file) is redone. A complete file made by
 another collection (another task, seed, image size, station or camera config) is an error, so
 two collections never mix in one folder.
+
+With ``object_colors="random"`` each episode's object is painted, in the cameras' images only, a
+colour drawn from the collection seed and the episode index (each channel uniform in
+:data:`RANDOM_COLOR_RANGE`; recorded as the episode's ``object_color``), so that a policy trained
+on them cannot tell the objects apart, or place its grasp, by their colour or brightness.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from pydrake.common.yaml import yaml_dump_typed
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
 from biact_drake.episodes import (
     ATTRIBUTE_DEFAULTS,
+    OWN_COLOR,
     EpisodeFormatError,
     comparable_attribute,
     open_episode,
@@ -33,6 +39,10 @@ from biact_drake.tasks.drawer import STAGES as DRAWER_STAGES
 from biact_drake.tasks.objects import check_objects
 from biact_drake.tasks.pick_place import STAGES, check_grasp_opening
 
+OBJECT_COLORINGS = ("own", "random")
+# Each channel of a random object colour (R, G, B) is drawn uniformly from this range.
+RANDOM_COLOR_RANGE = (0.1, 1.0)
+
 
 @dc.dataclass(frozen=True)
 class EpisodeJob:
@@ -42,6 +52,7 @@ class EpisodeJob:
     seed: int
     path: Path
     grasp_opening: str = "fitted"  # how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS)
+    object_color: tuple[float, float, float] | None = None  # painted in the images; None: the object's own
 
 
 @dc.dataclass
@@ -62,19 +73,35 @@ class EpisodeSummary:
 
 
 def plan_collection(
-    task: str, objects: Sequence[str], episodes: int, out: Path, seed: int = 0, grasp_opening: str = "fitted"
+    task: str,
+    objects: Sequence[str],
+    episodes: int,
+    out: Path,
+    seed: int = 0,
+    grasp_opening: str = "fitted",
+    object_colors: str = "own",
 ) -> list[EpisodeJob]:
     get_task(task)
     check_objects(objects)
     check_grasp_opening(grasp_opening)
+    if object_colors not in OBJECT_COLORINGS:
+        raise ValueError(f"--object-colors must be one of {', '.join(OBJECT_COLORINGS)}, got {object_colors!r}")
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     jobs = []
     for i in range(episodes):
         name = objects[i % len(objects)]
         path = Path(out) / f"episode_{i:03d}_{name}.hdf5"
-        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening))
+        color = random_object_color(seed, i) if object_colors == "random" else None
+        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening, color))
     return jobs
+
+
+def random_object_color(seed: int, index: int) -> tuple[float, float, float]:
+    """The colour episode ``index`` of a collection with ``seed`` paints its object (3 decimals,
+    so that it reads back from the episode file exactly)."""
+    rng = np.random.default_rng([seed, index])
+    return tuple(round(float(c), 3) for c in rng.uniform(*RANDOM_COLOR_RANGE, 3))
 
 
 class CollectionMismatchError(UserError, ValueError):
@@ -88,6 +115,7 @@ def job_attributes(job: EpisodeJob, config: StationConfig, cameras: CameraConfig
         "object": job.object_name,
         "seed": job.seed,
         "grasp_opening": job.grasp_opening,
+        "object_color": OWN_COLOR if job.object_color is None else list(job.object_color),
         "record_rate_hz": recorder.record_rate_hz,
         "force_filter_cutoff_hz": recorder.force_filter_cutoff_hz,
         "station_config": yaml_dump_typed(config),
@@ -147,6 +175,7 @@ def _record(args: tuple[EpisodeJob, StationConfig, CameraConfig, RecorderConfig]
         cameras=cameras,
         recorder=recorder,
         grasp_opening=job.grasp_opening,
+        object_color=job.object_color,
     )
     write_episode(job.path, demo.episode)
     return EpisodeSummary(

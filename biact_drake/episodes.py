@@ -47,8 +47,11 @@ EPISODE_SUFFIX = ".hdf5"
 REQUIRED_ATTRS = ("schema_version", "task", "object", "seed", "control_rate_hz", "record_rate_hz")
 _ARM_KEYS = ("qpos", "qvel", "effort")
 PLANT_POSITIONS = "sim/plant_positions"
+# The ``object_color`` attribute of an episode whose object has its own colour in the images
+# (otherwise the R, G, B it was painted).
+OWN_COLOR = "own"
 # What an optional attribute means in an episode recorded before the attribute existed.
-ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted"}
+ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted", "object_color": OWN_COLOR}
 # Config attributes compared as configs: attribute -> (schema, fields not compared). Meshcat's
 # view changes nothing recorded.
 _COMPARED_AS_CONFIGS = {

@@ -431,7 +431,7 @@ def _describe_execution(payloads: list[dict]) -> str:
 def _describe_demonstrations(data: Path) -> str | None:
     """One line on the task's demonstrations (count, objects, the operator's grasp opening), from
     the files; None where there are none to describe (not collected, or not one collection)."""
-    from biact_drake.episodes import EpisodeFormatError, list_episodes
+    from biact_drake.episodes import OWN_COLOR, EpisodeFormatError, list_episodes
     from biact_drake.policy.dataset import describe_episodes
 
     try:
@@ -439,9 +439,11 @@ def _describe_demonstrations(data: Path) -> str | None:
     except (FileNotFoundError, ValueError, EpisodeFormatError, OSError):  # none, mixed, unreadable
         return None
     openings = sorted({episode["grasp_opening"] for episode in described["episodes"]})
+    painted = sum(episode["object_color"] != OWN_COLOR for episode in described["episodes"])
     return (
         f"Demonstrations: {len(described['episodes'])} episodes in {data} ({', '.join(described['objects'])}), "
-        f"grasp opening {' and '.join(openings)}."
+        f"grasp opening {' and '.join(openings)}"
+        + (f", {painted} with the object painted a random colour." if painted else ".")
     )
 
 

@@ -146,6 +146,7 @@ def MakeBilateralStation(
     disturbance_input: bool = False,
     scene_forces: Callable[[MultibodyPlant], System] | None = None,
     cameras: CameraConfig | None = None,
+    object_color: Sequence[float] | None = None,
 ) -> Diagram:
     """Builds the teleoperation diagram; returns it (named "bilateral_station").
 
@@ -166,10 +167,15 @@ def MakeBilateralStation(
     forces on the follower, motor side), ``plant_state``, and the plant's two force inputs
     ``actuation`` and ``applied_generalized_force`` (for replaying a run on the bare plant).
     With ``cameras``, also ``gripper_image`` and ``overhead_image`` (``ImageRgba8U``, rendered only
-    when evaluated, from a rendering-only scene: see :mod:`biact_drake.cameras`).
+    when evaluated, from a rendering-only scene: see :mod:`biact_drake.cameras`). ``object_color``
+    (R, G, B in [0, 1]) paints the task objects that colour in those images only, as
+    ``PerturbationConfig.object_color`` does in autonomous mode (e.g. demonstrations whose objects'
+    colours are randomised).
     """
     config = config or StationConfig()
     config.validate()
+    perturbation = PerturbationConfig(object_color=None if object_color is None else [float(c) for c in object_color])
+    perturbation.validate()
     builder = DiagramBuilder()
     plant, scene_graph, arms = AddStationPlant(builder, config, scene)
     observer, controller, motors = _AddControlLoop(builder, plant, arms, config, config.controller)
@@ -205,7 +211,7 @@ def MakeBilateralStation(
     builder.ExportOutput(hand.hand_torque_output, "hand_torque")
     builder.ExportOutput(motors.actuation_output, "actuation")
     builder.ExportOutput(hand.applied_force_output, "applied_generalized_force")
-    _ExportSceneOutputs(builder, config, scene, plant, scene_graph, arms[FOLLOWER], cameras, meshcat)
+    _ExportSceneOutputs(builder, config, scene, plant, scene_graph, arms[FOLLOWER], cameras, meshcat, perturbation)
     diagram = builder.Build()
     diagram.set_name("bilateral_station")
     return diagram

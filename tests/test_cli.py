@@ -128,3 +128,22 @@ def test_the_object_color_reaches_the_perturbation_and_nothing_else_changes_with
         args = parser.parse_args([*command, "--task", "pick_place", "--object-color", "0.95,0.85,0.2"])
         assert cli._perturbation(args) == PerturbationConfig(object_color=[0.95, 0.85, 0.2])
     assert cli._perturbation(parser.parse_args(["eval", "--policy", "x.pt", "--task", "drawer"])).is_neutral
+
+
+def test_collect_plans_random_object_colors_on_request(monkeypatch, tmp_path):
+    import biact_drake.collect as collect_module
+    from biact_drake import cli
+
+    planned = []
+    real = collect_module.plan_collection
+
+    def plan_and_stop(*args, **kwargs):
+        planned.append(real(*args, **kwargs))
+        raise ValueError("planned")  # stop before anything is recorded
+
+    monkeypatch.setattr(collect_module, "plan_collection", plan_and_stop)
+    for coloring in ("own", "random"):
+        assert cli.main(["collect", "--out", str(tmp_path), "--episodes", "2", "--object-colors", coloring]) == 2
+    own, random = planned
+    assert [job.object_color for job in own] == [None, None]
+    assert all(job.object_color is not None for job in random)

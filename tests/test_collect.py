@@ -90,6 +90,59 @@ def test_a_kept_file_must_belong_to_this_collection(collection):
         list(collect(full, StationConfig(), CAMERAS))
 
 
+def test_random_object_colors_are_drawn_per_episode_and_belong_to_the_collection(collection):
+    """``object_colors="random"``: a colour per episode from the seed and index, in range, the same
+    on every plan; a kept file with the object's own colour belongs to another collection."""
+    from biact_drake.collect import RANDOM_COLOR_RANGE, CollectionMismatchError, plan_collection
+    from biact_drake.policy.dataset import describe_episodes
+
+    out, jobs, _ = collection
+    plan = plan_collection("pick_place", ["softball", "foam_ball"], 6, out, object_colors="random")
+    colors = np.array([job.object_color for job in plan])
+    assert colors.shape == (6, 3) and len({tuple(c) for c in colors}) == 6
+    assert RANDOM_COLOR_RANGE[0] <= colors.min() and colors.max() <= RANDOM_COLOR_RANGE[1]
+    again = plan_collection("pick_place", ["softball", "foam_ball"], 6, out, object_colors="random")
+    assert [job.object_color for job in again] == [job.object_color for job in plan]
+    other_seed = plan_collection("pick_place", ["softball", "foam_ball"], 6, out, seed=1, object_colors="random")
+    assert other_seed[0].object_color != plan[0].object_color
+    assert all(job.object_color is None for job in jobs)
+    with pytest.raises(CollectionMismatchError, match=r"object_color is 'own', this job's \[0\."):
+        list(collect(plan[:2], StationConfig(), CAMERAS))
+    with pytest.raises(ValueError, match="--object-colors must be one of own, random"):
+        plan_collection("pick_place", ["softball"], 1, out, object_colors="rainbow")
+    assert [e["object_color"] for e in describe_episodes([job.path for job in jobs])["episodes"]] == ["own", "own"]
+
+
+def test_the_teleoperation_station_paints_the_object_in_the_images_only():
+    """The bilateral station's ``object_color`` repaints the object in what the cameras see,
+    as the autonomous station's perturbation does; the plant is the same."""
+    from biact_drake.cameras import rgb_array
+    from biact_drake.station import MakeBilateralStation
+    from biact_drake.tasks import get_task
+
+    task = get_task("pick_place")
+    config = StationConfig()
+    pose = task.object_pose("foam_ball", 3, config.initial_positions)
+    images, states = [], []
+    for color in (None, (0.0, 0.0, 1.0)):
+        station = MakeBilateralStation(
+            config,
+            scene=task.make_scene("foam_ball", pose),
+            cameras=CameraConfig(height=48, width=64),
+            object_color=color,
+        )
+        context = station.CreateDefaultContext()
+        images.append(rgb_array(station.GetOutputPort("overhead_image").Eval(context)).astype(int))
+        states.append(station.GetOutputPort("plant_state").Eval(context))
+    own, blue = images
+    changed = np.abs(blue - own).sum(-1) > 30
+    assert 0 < changed.mean() < 0.05  # the ball, not the scene
+    assert np.median(blue[changed][:, 2] - blue[changed][:, 0]) > 50  # the yellow ball painted blue
+    np.testing.assert_array_equal(*states)
+    with pytest.raises(ValueError, match="object_color"):
+        MakeBilateralStation(config, object_color=(0.5, 2.0, 0.0))
+
+
 def test_an_array_attribute_is_compared_and_read_as_a_list(collection, tmp_path):
     """A foreign file whose seed is an array is refused by name (not a numpy truth-value error),
     and reading it gives the list, as collection and training compare it."""

@@ -68,7 +68,7 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
     """What a set of episode files holds, checked to be one task recorded one way.
 
     Returns the task, the sorted objects, each episode's (name, object, seed, the scripted
-    operator's grasp opening), the image size per
+    operator's grasp opening, the object's colour in the images), the image size per
     camera and the common attributes of :data:`UNIFORM_ATTRS`: what a checkpoint records of its
     training data, so that a policy is evaluated on the task, cameras and signals it learned from.
     Raises :class:`MixedEpisodesError` naming the first file that differs (another task, image
@@ -91,13 +91,14 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
         with open_episode(path) as f:
             attrs = {key: plain_attribute(f.attrs.get(key)) for key in UNIFORM_ATTRS}
             attrs["image_size"] = {name: list(f[f"observations/images/{name}"].shape[1:3]) for name in CAMERA_NAMES}
-            opening = plain_attribute(f.attrs.get("grasp_opening")) or ATTRIBUTE_DEFAULTS["grasp_opening"]
+            optional = {key: plain_attribute(f.attrs.get(key, default)) for key, default in ATTRIBUTE_DEFAULTS.items()}
             episodes.append(
                 {
                     "name": path.name,
                     "object": str(f.attrs["object"]),
                     "seed": int(f.attrs["seed"]),
-                    "grasp_opening": opening,
+                    "grasp_opening": optional["grasp_opening"],
+                    "object_color": optional["object_color"],
                 }
             )
         if reference is None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import time
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -11,7 +12,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from biact_drake.config import CameraConfig, RecorderConfig, StationConfig
-from biact_drake.episodes import Episode
+from biact_drake.episodes import OWN_COLOR, Episode
 from biact_drake.recorder import AddEpisodeRecorder
 from biact_drake.station import MakeBilateralStation
 from biact_drake.tasks import get_task, judge_run
@@ -51,11 +52,13 @@ def run_demonstration(
     meshcat=None,
     plan: GraspPlan | None = None,
     grasp_opening: str = "fitted",
+    object_color: Sequence[float] | None = None,
 ) -> Demonstration:
     """One scripted demonstration of ``task``, judged from the simulator's state.
 
     ``plan`` replaces the task's scripted plan for ``seed`` (e.g. one that over-opens the drawer);
-    ``grasp_opening`` is how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS).
+    ``grasp_opening`` is how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS);
+    ``object_color`` (R, G, B) paints the object that colour in the cameras' images (None: its own).
 
     With ``record``, the demonstration is also recorded with both cameras (``cameras``, the
     paper's 360×640 by default) and returned as ``.episode``, whose attributes carry the task,
@@ -80,6 +83,7 @@ def run_demonstration(
             scene_forces=scene_forces,
             meshcat=meshcat,
             cameras=cameras if record else None,
+            object_color=object_color,
         ),
     )
     names = ("plant_state", "follower_state", "leader_state", "hand_torque")
@@ -104,6 +108,7 @@ def run_demonstration(
     if episode_recorder is not None:
         attrs = {"task": task, "object": object_name, "seed": seed, "duration_s": duration}
         attrs["grasp_opening"] = grasp_opening
+        attrs["object_color"] = OWN_COLOR if object_color is None else [float(c) for c in object_color]
         attrs.update({f"success_{stage}": ok for stage, ok in stages.items()})
         episode = episode_recorder.episode(attrs)
     return Demonstration(task, object_name, seed, duration, stages, times, positions, signals, wall, episode)

@@ -631,6 +631,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         config=args.config,
         episodes=args.episodes,
         grasp_opening=args.grasp_opening,
+        object_colors=args.object_colors,
         trials=trials,
         objects=objects,
         steps=args.steps,
@@ -745,6 +746,15 @@ def _add_grasp_opening(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_object_colors(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--object-colors",
+        choices=OBJECT_COLORINGS,
+        default="own",
+        help="the objects' colour in the demonstrations' images: their own (default) | random, one per episode",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="biact-drake", description="A simulated Bi-ACT lab in Drake.")
     subparsers = parser.add_subparsers(dest="command", required=True)
@@ -788,12 +798,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     collect.add_argument("--seed", type=int, default=0)
     _add_grasp_opening(collect)
-    collect.add_argument(
-        "--object-colors",
-        choices=OBJECT_COLORINGS,
-        default="own",
-        help="the objects' colour in the cameras' images: their own (default) | random, a colour per episode",
-    )
+    _add_object_colors(collect)
     collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     collect.add_argument("--json", action="store_true")
     collect.set_defaults(func=cmd_collect)
@@ -956,6 +961,7 @@ def build_parser() -> argparse.ArgumentParser:
     repro.add_argument("--config", default="cpu", help="policy config: cpu | paper | a YAML file (default: cpu)")
     repro.add_argument("--episodes", type=int, default=50, help="demonstrations per task (default: 50)")
     _add_grasp_opening(repro)
+    _add_object_colors(repro)
     repro.add_argument("--trials", type=int, default=10, help="pick-and-place trials per object (default: 10)")
     repro.add_argument("--drawer-trials", type=int, default=5, help="drawer trials (default: 5)")
     repro.add_argument("--objects", default=None, help="pick-and-place objects evaluated (default: all nine)")

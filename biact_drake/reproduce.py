@@ -71,6 +71,7 @@ class ReproducePlan:
     config: str = "cpu"
     episodes: int = 50
     grasp_opening: str = "fitted"  # how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS)
+    object_colors: str = "own"  # the objects' colour in the demonstrations' images (collect.OBJECT_COLORINGS)
     trials: dict[str, int] = dc.field(default_factory=lambda: {"pick_place": 10, "drawer": 5})
     objects: dict[str, list[str]] | None = None  # task -> evaluated objects (default: nine / the drawer's)
     steps: int | None = None  # override the config's training steps
@@ -199,7 +200,14 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
     for task in plan.tasks:
         spec = get_task(task)
         data = plan.out / "data" / task
-        jobs = plan_collection(task, list(spec.default_objects), plan.episodes, data, grasp_opening=plan.grasp_opening)
+        jobs = plan_collection(
+            task,
+            list(spec.default_objects),
+            plan.episodes,
+            data,
+            grasp_opening=plan.grasp_opening,
+            object_colors=plan.object_colors,
+        )
 
         def collected(jobs=jobs):
             attrs = [job_attributes(job, StationConfig(), cameras, RecorderConfig()) for job in jobs]
@@ -207,7 +215,7 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
 
         command = _cli("collect", "--task", task, "--episodes", str(plan.episodes), "--out", str(data))
         command += ["--workers", str(plan.workers), "--camera-size", size]
-        command += ["--grasp-opening", plan.grasp_opening, "--json"]
+        command += ["--grasp-opening", plan.grasp_opening, "--object-colors", plan.object_colors, "--json"]
         stages.append(Stage("collect", f"collect {task}", command, collected, logs / f"collect_{task}.log"))
     for task in plan.tasks:
         for variant, seed in plan.runs(task):

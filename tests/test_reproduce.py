@@ -62,14 +62,18 @@ def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
     assert "## pick_place" in (out / "results.md").read_text()
 
 
-def test_the_grasp_opening_reaches_the_collection_and_its_completeness_check(tmp_path):
+def test_the_grasp_opening_and_object_colors_reach_the_collection(tmp_path):
     """A reproduction with the full opening collects with it, and does not count a fitted collection as done."""
     from biact_drake.reproduce import ReproducePlan, plan_stages
 
     plan = ReproducePlan(out=tmp_path, tasks=("pick_place",), episodes=1, grasp_opening="full")
     (collect,) = [stage for stage in plan_stages(plan) if stage.kind == "collect"]
     assert collect.command[collect.command.index("--grasp-opening") + 1] == "full"
+    assert collect.command[collect.command.index("--object-colors") + 1] == "own"
     assert not collect.done()
+    painted = ReproducePlan(out=tmp_path, tasks=("pick_place",), episodes=1, object_colors="random")
+    (collect,) = [stage for stage in plan_stages(painted) if stage.kind == "collect"]
+    assert collect.command[collect.command.index("--object-colors") + 1] == "random"
 
 
 def test_force_noise_in_the_plan_config_applies_to_bi_act_only(tmp_path):

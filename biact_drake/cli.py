@@ -447,6 +447,7 @@ def _eval_setup_and_jobs(args: argparse.Namespace, record_dir: Path | None = Non
         record_dir=record_dir,
         time_cap=args.time_cap,
         perturbation=_perturbation(args),
+        threads=_threads(args),
     )
     ev.check_setup(setup)
     if setup.is_replay:
@@ -737,6 +738,22 @@ def _add_job_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_threads(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads per worker (default: 1 with --workers > 1 or --ray, else torch's own, one per core); "
+        "give 1 when another job shares the machine",
+    )
+
+
+def _threads(args: argparse.Namespace) -> int | None:
+    if args.threads is not None and args.threads < 1:
+        raise UserError(f"--threads must be >= 1, got {args.threads}")
+    return args.threads
+
+
 def _add_grasp_opening(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--grasp-opening",
@@ -871,6 +888,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_execution_arguments(evaluate)
     _add_object_color(evaluate)
     _add_job_arguments(evaluate)
+    _add_threads(evaluate)
     evaluate.add_argument("--out", type=Path, default=Path("eval_results"), help="directory for the results")
     evaluate.add_argument("--record", action="store_true", help="also write every trial as an episode file")
     evaluate.add_argument(
@@ -913,6 +931,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_execution_arguments(sweep)
     _add_object_color(sweep)
     _add_job_arguments(sweep)
+    _add_threads(sweep)
     sweep.add_argument("--out", type=Path, default=Path("sweep_results"))
     sweep.add_argument("--resume", action="store_true", help="keep finished trials of each value")
     sweep.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")

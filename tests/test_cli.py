@@ -88,6 +88,7 @@ def test_diagram_draws_both_stations(tmp_path):
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--ensemble-rate", "-0.1"], "--ensemble-rate"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--object-color", "1,0"], "--object-color"),
         (["run", "--policy", "x.pt", "--object-color", "0.5,0.5,2"], "--object-color"),
+        (["eval", "--policy", "x.pt", "--task", "pick_place", "--threads", "0"], "--threads"),
     ],
 )
 def test_a_bad_value_is_one_line_naming_the_flag(args, flag):
@@ -147,3 +148,13 @@ def test_collect_plans_random_object_colors_on_request(monkeypatch, tmp_path):
     own, random = planned
     assert [job.object_color for job in own] == [None, None]
     assert all(job.object_color is not None for job in random)
+
+
+def test_the_threads_flag_is_read_on_eval_and_sweep(tmp_path):
+    from biact_drake import cli
+
+    parser = cli.build_parser()
+    replay = ["--policy", f"replay:{tmp_path}", "--task", "pick_place"]
+    for command in (["eval", *replay], ["sweep", *replay, "--vary", "mass=1"]):
+        assert cli._threads(parser.parse_args([*command, "--threads", "1"])) == 1
+        assert cli._threads(parser.parse_args(command)) is None

@@ -960,6 +960,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_execution_arguments(select)
     _add_job_arguments(select)
+    _add_threads(select)
     select.add_argument("--out", type=Path, default=Path("select_results"))
     select.add_argument("--resume", action="store_true", help="keep finished trials of each candidate")
     select.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")

@@ -150,11 +150,15 @@ def test_collect_plans_random_object_colors_on_request(monkeypatch, tmp_path):
     assert all(job.object_color is not None for job in random)
 
 
-def test_the_threads_flag_is_read_on_eval_and_sweep(tmp_path):
+def test_the_threads_flag_is_read_on_eval_sweep_and_select(tmp_path):
     from biact_drake import cli
 
     parser = cli.build_parser()
     replay = ["--policy", f"replay:{tmp_path}", "--task", "pick_place"]
-    for command in (["eval", *replay], ["sweep", *replay, "--vary", "mass=1"]):
+    for command in (
+        ["eval", *replay],
+        ["sweep", *replay, "--vary", "mass=1"],
+        ["select", "x.pt", "--task", "pick_place"],
+    ):
         assert cli._threads(parser.parse_args([*command, "--threads", "1"])) == 1
         assert cli._threads(parser.parse_args(command)) is None

@@ -532,6 +532,18 @@ def _signature(setup: EvalSetup) -> dict:
     }
 
 
+def _trial_key(jobs: Sequence[TrialJob]):
+    """What identifies a trial across runs of an evaluation: its task, object and seed, and its
+    index too where those do not tell the plan's jobs apart (a replay of episodes that share a
+    seed), so a kept trial is never matched to another one."""
+    def by_trial(t):
+        return (t.task, t.object_name, t.seed)
+
+    if len({by_trial(job) for job in jobs}) == len(jobs):
+        return by_trial
+    return lambda t: (t.index, *by_trial(t))
+
+
 def run_evaluation(
     setup: EvalSetup,
     jobs: Sequence[TrialJob],
@@ -545,7 +557,10 @@ def run_evaluation(
     """Runs the jobs, appending each result to ``out/trials.jsonl`` as it finishes; returns
     (results, wall seconds). With ``resume`` the trials already in that file (of the same policy,
     task and configs, else an error) are kept and only the others run, so an interrupted
-    evaluation loses only the trials in progress. ``on_result(result, new)`` is called for each.
+    evaluation loses only the trials in progress. A kept trial stands for the job of the same
+    task, object and seed, whatever its position in the plan, so resuming with another
+    ``--objects`` list or order keeps what was run and never files a trial under another
+    object. ``on_result(result, new)`` is called for each.
 
     The wall seconds are those of every run that wrote the results: each run that ran trials
     appends its own time to the file (an ``{"elapsed_s": ...}`` line, also when interrupted), and a
@@ -555,7 +570,8 @@ def run_evaluation(
     out.mkdir(parents=True, exist_ok=True)
     log = out / TRIALS_LOG
     signature = _signature(setup)
-    done: dict[int, TrialResult] = {}
+    done: dict[tuple, TrialResult] = {}
+    key = _trial_key(jobs)
     earlier_seconds = 0.0
     if log.exists() and resume:
         lines = log.read_text().splitlines()
@@ -571,15 +587,19 @@ def run_evaluation(
             except (json.JSONDecodeError, TypeError, AttributeError):  # a line cut off by the interruption
                 continue
             if result.error is None:  # a failed trial runs again
-                done[result.index] = result
+                done[key(result)] = result
     else:
         log.write_text(json.dumps({"signature": signature}) + "\n")
-    wanted = {job.index for job in jobs}
-    results = [r for r in done.values() if r.index in wanted]
-    for result in results:
+    results, todo = [], []
+    for job in jobs:
+        kept = done.get(key(job))
+        if kept is None:
+            todo.append(job)
+            continue
+        kept = dc.replace(kept, index=job.index)  # the same trial, at this plan's position
+        results.append(kept)
         if on_result:
-            on_result(result, False)
-    todo = [job for job in jobs if job.index not in done]
+            on_result(kept, False)
     start = time.perf_counter()
     with log.open("a") as f:
         try:

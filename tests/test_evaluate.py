@@ -159,6 +159,24 @@ def test_eval_writes_every_output_and_the_same_seed_gives_the_same_result(checkp
     assert "| canele |" in table and " / " in table
 
 
+def test_a_resumed_evaluation_matches_kept_trials_by_object_and_seed(checkpoint, tmp_path, capsys):
+    out = tmp_path / "e"
+    common = ["--policy", str(checkpoint), "--task", "pick_place", "--trials", "1", "--time-cap", "0.5"]
+    common += ["--json", "--out", str(out)]
+    assert _eval(*common, "--objects", "canele") == 0
+    first = json.loads(capsys.readouterr().out)
+    # Another list puts the canelé's trial at index 1 and the glue jar's at 0: the canelé is kept,
+    # the glue jar runs, and neither is reported as the other.
+    assert _eval(*common, "--objects", "glue_jar,canele", "--resume") == 0
+    resumed = json.loads(capsys.readouterr().out)
+    assert resumed["trials_by_object"] == {"glue_jar": 1, "canele": 1}
+    trials = json.loads((out / "results.json").read_text())["trials"]
+    assert [(t["index"], t["object_name"]) for t in trials] == [(0, "glue_jar"), (1, "canele")]
+    assert trials[1]["wall_seconds"] == first["trial_wall_seconds"]  # kept, not run again
+    lines = [json.loads(line) for line in (out / ev.TRIALS_LOG).read_text().splitlines()]
+    assert [line.get("object_name") for line in lines if ev.ELAPSED not in line][1:] == ["canele", "glue_jar"]
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

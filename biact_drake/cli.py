@@ -479,6 +479,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             workers=args.workers,
             ray=args.ray,
             resume=args.resume,
+            record=args.record,
             on_result=lambda result, new: progress.update(),
         )
     if args.json:
@@ -603,6 +604,7 @@ def cmd_select(args: argparse.Namespace) -> int:
             workers=args.workers,
             ray=args.ray,
             resume=args.resume,
+            record=args.record,
             on_result=lambda result, new: progress.update(),
         )
     if args.json:
@@ -934,6 +936,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_threads(sweep)
     sweep.add_argument("--out", type=Path, default=Path("sweep_results"))
     sweep.add_argument("--resume", action="store_true", help="keep finished trials of each value")
+    sweep.add_argument(
+        "--record", action="store_true", help="also write every trial as an episode file (OUT/NAME_VALUE/trials/)"
+    )
     sweep.add_argument("--time-cap", type=float, default=None, help="seconds per trial (default: per task)")
     sweep.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     sweep.add_argument("--json", action="store_true")

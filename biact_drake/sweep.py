@@ -106,14 +106,19 @@ def run_sweep(
     workers: int = 1,
     ray: str | None = None,
     resume: bool = False,
+    record: bool = False,
     on_result: Callable | None = None,
 ) -> dict:
-    """Runs the jobs at every value of the factor; writes the per-value results and the sweep's files."""
+    """Runs the jobs at every value of the factor; writes the per-value results and the sweep's
+    files. With ``record`` every trial is also written as an episode file, under its value's
+    directory (``trials/``), to be watched with ``biact-drake replay``."""
     out = Path(out)
     rows = []
     for value in values:
         varied = apply_factor(setup, name, value)
         directory = value_dir(out, name, value)
+        if record:
+            varied = dc.replace(varied, record_dir=directory / "trials")
         results, wall = run_evaluation(
             varied, jobs, directory, workers=workers, ray=ray, resume=resume, on_result=on_result
         )

@@ -604,7 +604,6 @@ def cmd_select(args: argparse.Namespace) -> int:
             workers=args.workers,
             ray=args.ray,
             resume=args.resume,
-            record=args.record,
             on_result=lambda result, new: progress.update(),
         )
     if args.json:

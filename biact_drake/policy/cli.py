@@ -15,6 +15,7 @@ import argparse
 import json
 import sys
 
+from biact_drake.errors import UserError
 from biact_drake.policy.config import SHIPPED_CONFIGS, load_policy_config
 
 
@@ -48,13 +49,26 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
         metavar="N",
         help="also keep every N-th step's weights in OUT/snapshots/ (candidates for `biact-drake select`)",
     )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default: torch's own, one per core); two runs side by side train faster "
+        "with 1 each than one after the other with all cores",
+    )
     parser.set_defaults(func=run_train)
     return parser
 
 
 def run_train(args: argparse.Namespace) -> int:
+    if args.threads is not None and args.threads < 1:
+        raise UserError(f"--threads must be >= 1, got {args.threads}")
+    import torch
+
     from biact_drake.policy.train import train  # torch is imported only when a policy command runs
 
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     config = None if args.resume and args.config is None else load_policy_config(args.config or "cpu")
     result = train(
         args.data,

@@ -536,6 +536,7 @@ def _trial_key(jobs: Sequence[TrialJob]):
     """What identifies a trial across runs of an evaluation: its task, object and seed, and its
     index too where those do not tell the plan's jobs apart (a replay of episodes that share a
     seed), so a kept trial is never matched to another one."""
+
     def by_trial(t):
         return (t.task, t.object_name, t.seed)
 

@@ -63,9 +63,9 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
 def run_train(args: argparse.Namespace) -> int:
     if args.threads is not None and args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
-    import torch
+    import torch  # imported only when a policy command runs
 
-    from biact_drake.policy.train import train  # torch is imported only when a policy command runs
+    from biact_drake.policy.train import train
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)

@@ -345,7 +345,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 0
     if args.policy is None or args.task is None:
         raise ev.EvaluationError("eval needs --policy and --task (or --compare DIR_A DIR_B)")
-    setup, jobs = _eval_setup_and_jobs(args, Path(args.out) / "trials" if args.record else None)
+    setup, jobs = _eval_setup_and_jobs(args, Path(args.out) / ev.RECORDED_TRIALS if args.record else None)
     with tqdm(total=len(jobs), desc=f"{args.task} trials", unit="trial", file=sys.stderr) as progress:
 
         def on_result(result, new):

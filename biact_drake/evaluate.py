@@ -515,6 +515,8 @@ def evaluate(
 
 
 TRIALS_LOG = "trials.jsonl"
+# The directory, beside the trials log, of the trials recorded as episode files (--record).
+RECORDED_TRIALS = "trials"
 # The key of a trials-log line that records one run's wall seconds (not a trial).
 ELAPSED = "elapsed_s"
 

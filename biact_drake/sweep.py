@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from biact_drake.errors import UserError
-from biact_drake.evaluate import EvalSetup, TrialJob, run_evaluation, summarize_trials
+from biact_drake.evaluate import RECORDED_TRIALS, EvalSetup, TrialJob, run_evaluation, summarize_trials
 
 FACTORS = {
     "light": "light intensity (× nominal)",
@@ -118,7 +118,7 @@ def run_sweep(
         varied = apply_factor(setup, name, value)
         directory = value_dir(out, name, value)
         if record:
-            varied = dc.replace(varied, record_dir=directory / "trials")
+            varied = dc.replace(varied, record_dir=directory / RECORDED_TRIALS)
         results, wall = run_evaluation(
             varied, jobs, directory, workers=workers, ray=ray, resume=resume, on_result=on_result
         )

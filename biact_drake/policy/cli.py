@@ -15,7 +15,6 @@ import argparse
 import json
 import sys
 
-from biact_drake.errors import UserError
 from biact_drake.policy.config import SHIPPED_CONFIGS, load_policy_config
 
 
@@ -61,14 +60,15 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    if args.threads is not None and args.threads < 1:
-        raise UserError(f"--threads must be >= 1, got {args.threads}")
+    from biact_drake.cli import _threads  # the check eval, sweep and select apply to the same flag
+
+    threads = _threads(args)
     import torch  # imported only when a policy command runs
 
     from biact_drake.policy.train import train
 
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
+    if threads is not None:
+        torch.set_num_threads(threads)
     config = None if args.resume and args.config is None else load_policy_config(args.config or "cpu")
     result = train(
         args.data,

@@ -334,3 +334,32 @@ def test_probe_plans_from_recorded_moments_and_scales_the_force_input(checkpoint
     assert len(lines) == 1 + 2 * len(range(0, len(episode), 200)) and lines[1].startswith("a,")
     assert png.stat().st_size > 10_000
     assert cli.main([*args, "--label", "a", "--label", "a"]) == 2
+
+
+def test_a_trial_is_not_at_rest_while_the_followers_gripper_moves():
+    """The early end waits for every motor, the gripper too: its plant joint is a finger slide
+    whose speed in m/s is a hundredth of the motor's rad/s, so read raw a closing gripper
+    (here 1 rad/s, with the arm and object still and every stage done) would count as at rest."""
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from biact_drake import resources
+    from biact_drake.arm import ArmJoints
+
+    plant = MultibodyPlant(0.001)
+    parser = Parser(plant)
+    resources.add_models_package(parser.package_map())
+    (instance,) = parser.AddModels(url=resources.model_url("omx_arm.sdf"))
+    plant.Finalize()
+    arm = ArmJoints.of(plant, instance)
+    rate, samples = 100.0, 150
+    states = np.zeros((samples, plant.num_positions() + plant.num_velocities()))
+    gripper = plant.num_positions() + arm.velocity_indices[-1]
+    states[:, gripper] = 1.0 * arm.motor_to_velocity[arm.velocity_indices[-1], -1]  # the motor at 1 rad/s
+    positions = np.tile([0.2, 0.0, 0.05], (samples, 1))
+    done = {"pick": True, "move": True, "place": True}
+    speeds = ev._motor_speeds(plant, arm, states)
+    np.testing.assert_allclose(speeds[:, -1], 1.0)
+    assert not ev._decided("pick_place", done, positions, speeds, rate)
+    states[:, gripper] = 0.0
+    assert ev._decided("pick_place", done, positions, ev._motor_speeds(plant, arm, states), rate)

@@ -51,6 +51,12 @@ class ArmJoints:
     def motor_positions(self, q: np.ndarray) -> np.ndarray:
         return q[self.position_indices] / TRANSMISSION
 
+    def motor_velocities(self, v: np.ndarray) -> np.ndarray:
+        """Motor speeds (rad/s) from the plant's velocities, (nv,) or (T, nv). The gripper's plant
+        joint is a finger slide (m/s, GRIPPER_RADIUS per rad): read raw, its speed is a hundredth of
+        the motor's."""
+        return v[..., self.velocity_indices] / TRANSMISSION
+
     def set_motor_positions(self, plant: MultibodyPlant, q: np.ndarray, motor_angles) -> None:
         """Writes the joint positions for ``motor_angles`` into the plant-wide vector ``q``."""
         q[self.position_indices] = np.asarray(motor_angles, dtype=float) * TRANSMISSION

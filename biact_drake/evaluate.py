@@ -283,15 +283,6 @@ def _joint_limits(plant, follower) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return follower.position_indices, lower, upper
 
 
-def _motor_speeds(plant, follower, states: np.ndarray) -> np.ndarray:
-    """The follower's five motor speeds (rad/s, T × 5) from the plant's states (T × (nq + nv)).
-
-    The gripper's plant joint is a finger slide (m/s, GRIPPER_RADIUS per rad), so its raw speed is
-    a hundredth of the motor's: read raw, a gripper closing on a handle would look at rest.
-    """
-    return states[:, plant.num_positions() + follower.velocity_indices] / TRANSMISSION
-
-
 def _decided(task, stages: dict, positions: np.ndarray, joint_speeds: np.ndarray, rate: float) -> bool:
     """Nothing can change any more: the object left the table, or it all succeeded and came to rest."""
     if len(positions) and positions[-1, 2] < -0.02:  # below the table top: it fell off
@@ -409,7 +400,8 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         )
         if first_success is None and all(stages.values()):
             first_success = t
-        if _decided(task, stages, positions, _motor_speeds(plant, follower, states), rate):
+        speeds = follower.motor_velocities(states[:, plant.num_positions() :])  # the gripper in rad/s too
+        if _decided(task, stages, positions, speeds, rate):
             break
     wall = time.perf_counter() - start
     if visualizer is not None:

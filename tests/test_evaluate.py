@@ -358,8 +358,9 @@ def test_a_trial_is_not_at_rest_while_the_followers_gripper_moves():
     states[:, gripper] = 1.0 * arm.motor_to_velocity[arm.velocity_indices[-1], -1]  # the motor at 1 rad/s
     positions = np.tile([0.2, 0.0, 0.05], (samples, 1))
     done = {"pick": True, "move": True, "place": True}
-    speeds = ev._motor_speeds(plant, arm, states)
+    nq = plant.num_positions()
+    speeds = arm.motor_velocities(states[:, nq:])
     np.testing.assert_allclose(speeds[:, -1], 1.0)
     assert not ev._decided("pick_place", done, positions, speeds, rate)
     states[:, gripper] = 0.0
-    assert ev._decided("pick_place", done, positions, ev._motor_speeds(plant, arm, states), rate)
+    assert ev._decided("pick_place", done, positions, arm.motor_velocities(states[:, nq:]), rate)

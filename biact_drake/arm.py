@@ -49,7 +49,18 @@ class ArmJoints:
         return cls(instance, position_indices, velocity_indices, actuator_indices, P)
 
     def motor_positions(self, q: np.ndarray) -> np.ndarray:
-        return q[self.position_indices] / TRANSMISSION
+        """Motor angles (rad) from the plant's positions, (nq,) or (T, nq) (the gripper's finger
+        slide read in motor radians, as in :meth:`motor_velocities`)."""
+        return q[..., self.position_indices] / TRANSMISSION
+
+    def motor_limits(self, plant: MultibodyPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The five motors' (lower, upper) position limits (rad) and velocity limits (rad/s), from
+        the plant's joint limits."""
+        joints = [plant.GetJointByName(name, self.instance) for name in MODEL_JOINTS]
+        lower = np.array([j.position_lower_limits()[0] for j in joints]) / TRANSMISSION
+        upper = np.array([j.position_upper_limits()[0] for j in joints]) / TRANSMISSION
+        velocity = np.array([j.velocity_upper_limits()[0] for j in joints]) / TRANSMISSION
+        return lower, upper, velocity
 
     def motor_velocities(self, v: np.ndarray) -> np.ndarray:
         """Motor speeds (rad/s) from the plant's velocities, (nv,) or (T, nv). The gripper's plant

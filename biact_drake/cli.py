@@ -305,6 +305,7 @@ def _execution(args: argparse.Namespace):
         ensemble_rate=args.ensemble_rate,
         force_channel=args.force_channel,
         stop_after_s=stop_time(args.task, args.stop_after),
+        stop_when_done=not args.run_past_done,
     )
 
 
@@ -403,6 +404,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         "duration_s": result.duration_s,
         "held_steps": result.held_steps,
         "max_current_ratio": result.max_current_ratio,
+        "done_s": result.done_s,
         "wall_seconds": result.wall_seconds,
     }
     _save_html(args, meshcat, summary)
@@ -414,6 +416,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             + "  ".join(f"{stage} {'ok' if ok else 'FAILED'}" for stage, ok in result.stages.items())
         )
         print(f"  held steps {result.held_steps}, peak current {result.max_current_ratio:.2f} of the limit")
+        if result.done_s is not None:
+            print(f"  the policy declared the task done and stopped itself at {result.done_s:.2f} s")
         if args.html:
             print(f"  replay saved to {args.html}")
     _wait_for_meshcat(args)
@@ -707,6 +711,11 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
         help="joints whose force channel follows a Bi-ACT policy's τ (default: all)",
     )
     _add_stop_after(parser)
+    parser.add_argument(
+        "--run-past-done",
+        action="store_true",
+        help="a policy with a done head is not stopped when it predicts the task done (as ACT, which has none)",
+    )
 
 
 def _add_object_color(parser: argparse.ArgumentParser) -> None:

@@ -446,6 +446,13 @@ class ExecutionConfig(_Validated):
     # placed; stopping at the task's longest demonstration is ACT's own evaluation protocol
     # (episodes as long as the demonstrations).
     stop_after_s: float | None = None
+    # A policy with a done head (PolicyConfig.done_seconds > 0) stops itself the same way once its
+    # probability that the task is done (executed like its actions: step by step from the chunk,
+    # or ensembled) has stayed at or above done_threshold for done_confirm_s. False: it runs on,
+    # as ACT does. Policies without a done head are not affected.
+    stop_when_done: bool = True
+    done_threshold: float = 0.5
+    done_confirm_s: float = 0.2
 
     def validate(self):
         if self.mode not in EXECUTION_MODES:
@@ -463,6 +470,10 @@ class ExecutionConfig(_Validated):
         _scalar("execution.torque_margin", self.torque_margin, nonnegative=True)
         if self.stop_after_s is not None:
             _scalar("execution.stop_after_s", self.stop_after_s, positive=True)
+        if not isinstance(self.stop_when_done, bool):
+            raise ConfigError(f"execution.stop_when_done must be true or false, got {self.stop_when_done!r}")
+        check_number("execution.done_threshold", self.done_threshold, low=0.0, high=1.0, low_open=True)
+        _scalar("execution.done_confirm_s", self.done_confirm_s, nonnegative=True)
 
 
 def load_config(

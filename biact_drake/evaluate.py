@@ -35,9 +35,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from biact_drake.arm import TRANSMISSION
 from biact_drake.config import (
-    MODEL_JOINTS,
     NUM_JOINTS,
     CameraConfig,
     ConfigError,
@@ -103,6 +101,8 @@ class TrialResult:
     # every stage held, or None. A trial with a time here that is not a success was a success
     # once and undone by the policy before the time cap (e.g. a placed object taken away again).
     first_success_s: float | None = None
+    # When a policy with a done head declared the task done and stopped itself (s), or None.
+    done_s: float | None = None
     # Why the trial could not be run (a Ray worker lost twice, an exception); None when it ran.
     error: str | None = None
 
@@ -275,14 +275,6 @@ def plan_replay(
 # --- one trial --------------------------------------------------------------------------------
 
 
-def _joint_limits(plant, follower) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(position indices, lower, upper) of the follower's five motors in the plant's q, motor side."""
-    joints = [plant.GetJointByName(name, follower.instance) for name in MODEL_JOINTS]
-    lower = np.array([j.position_lower_limits()[0] for j in joints]) / TRANSMISSION
-    upper = np.array([j.position_upper_limits()[0] for j in joints]) / TRANSMISSION
-    return follower.position_indices, lower, upper
-
-
 def _decided(task, stages: dict, positions: np.ndarray, joint_speeds: np.ndarray, rate: float) -> bool:
     """Nothing can change any more: the object left the table, or it all succeeded and came to rest."""
     if len(positions) and positions[-1, 2] < -0.02:  # below the table top: it fell off
@@ -412,11 +404,12 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
     stages, _ = judge_run(task, job.object_name, station, context, times, judge_log.FindLog(context).data().T)
     if first_success is None and all(stages.values()):
         first_success = float(context.get_time())
-    counts = station.GetSubsystemByName("policy").counts(context)
+    policy_system = station.GetSubsystemByName("policy")
+    counts = policy_system.counts(context)
     currents = fine_logs["current"].FindLog(context).data()
     q = fine_logs["plant_state"].FindLog(context).data().T[:, : plant.num_positions()]
-    indices, lower, upper = _joint_limits(plant, follower)
-    motor = q[:, indices] / TRANSMISSION
+    lower, upper, _ = follower.motor_limits(plant)
+    motor = follower.motor_positions(q)
     margin = float(np.min(np.minimum(motor - lower, upper - motor)))
     tracking = None
     if demonstration is not None:
@@ -459,6 +452,7 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         tracking_rms_rad=tracking,
         episode=episode_path,
         first_success_s=first_success,
+        done_s=policy_system.done_time(context),
     )
 
 
@@ -534,6 +528,32 @@ def _signature(setup: EvalSetup) -> dict:
     }
 
 
+# The signature's configs, by their YAML text; compared as the current code reads them.
+_SIGNATURE_CONFIGS = {
+    "station_config": StationConfig,
+    "execution_config": ExecutionConfig,
+    "cameras": CameraConfig,
+    "perturbation": PerturbationConfig,
+}
+
+
+def signature_differences(stored: dict, current: dict) -> list[str]:
+    """The keys of ``current`` (an evaluation's signature, or part of one) in which ``stored``
+    differs. A config is compared as the current code loads it, so a field added since the
+    stored evaluation began (taking its default) does not make it another evaluation."""
+
+    def comparable(key, value):
+        schema = _SIGNATURE_CONFIGS.get(key)
+        if schema is None or not isinstance(value, str):
+            return value
+        try:
+            return load_config(schema, data=value)
+        except (ConfigError, RuntimeError, ValueError):
+            return value  # unreadable now: compared as text, so it differs
+
+    return [key for key, value in current.items() if comparable(key, stored.get(key)) != comparable(key, value)]
+
+
 def _trial_key(jobs: Sequence[TrialJob]):
     """What identifies a trial across runs of an evaluation: its task, object and seed, and its
     index too where those do not tell the plan's jobs apart (a replay of episodes that share a
@@ -578,7 +598,8 @@ def run_evaluation(
     earlier_seconds = 0.0
     if log.exists() and resume:
         lines = log.read_text().splitlines()
-        if lines and json.loads(lines[0]) != {"signature": signature}:
+        first = json.loads(lines[0]) if lines else {}
+        if lines and (set(first) != {"signature"} or signature_differences(first["signature"], signature)):
             raise EvaluationError(f"{log} holds trials of another evaluation (policy, task or configs differ)")
         for line in lines[1:]:
             try:
@@ -647,6 +668,7 @@ def summarize_trials(results: Sequence[TrialResult], wall_seconds: float | None 
         "min_joint_margin_rad": float(min(r.min_joint_margin_rad for r in results)),
         "mean_duration_s": float(np.mean([r.duration_s for r in results])),
         "undone": _undone(results, objects),
+        "stopped_done": _stopped_done(results),
         "trial_wall_seconds": float(sum(r.wall_seconds for r in results)),
         "failed_trials": [
             {"index": r.index, "object": r.object_name, "seed": r.seed, "error": r.error} for r in failed
@@ -674,6 +696,18 @@ def _undone(results: Sequence[TrialResult], objects: list[str]) -> dict | None:
         "trials": len(undone),
         "by_object": {name: sum(r.object_name == name for r in undone) for name in objects},
         "mean_first_success_s": float(np.mean([r.first_success_s for r in undone])) if undone else None,
+    }
+
+
+def _stopped_done(results: Sequence[TrialResult]) -> dict | None:
+    """Trials in which the policy declared the task done and stopped itself; None where none did."""
+    done = [r for r in results if r.done_s is not None]
+    if not done:
+        return None
+    return {
+        "trials": len(done),
+        "successes": sum(r.total for r in done),
+        "mean_done_s": float(np.mean([r.done_s for r in done])),
     }
 
 
@@ -726,6 +760,13 @@ def results_table(summary: dict, title: str = "") -> str:
             "",
             f"{undone['trials']} trial(s) succeeded at some moment (at {undone['mean_first_success_s']:.1f} s "
             f"on the mean) and were undone by the policy before the time cap: {where}.",
+        ]
+    done = summary.get("stopped_done")
+    if done:
+        lines += [
+            "",
+            f"The policy declared the task done and stopped itself in {done['trials']} trial(s) (at "
+            f"{done['mean_done_s']:.1f} s on the mean), {done['successes']} of them successes.",
         ]
     return "\n".join(lines)
 

@@ -166,12 +166,14 @@ def _trained(run_dir: Path, steps: int, config_file: Path) -> bool:
 def _evaluated(eval_dir: Path, trials: int, signature: dict) -> bool:
     """Whether ``eval_dir`` holds all ``trials``; an evaluation begun with another execution or
     time cap than ``signature``'s is refused rather than reported as the plan's."""
+    from biact_drake.evaluate import signature_differences
+
     path = eval_dir / "results.json"
     log = eval_dir / "trials.jsonl"
     if log.is_file():
         with log.open() as lines:
             first = json.loads(lines.readline() or "{}").get("signature", {})
-        differ = [key for key, value in signature.items() if first.get(key) != value]
+        differ = signature_differences(first, signature)
         if differ:
             raise UserError(
                 f"{eval_dir} was evaluated with another {' and '.join(differ)} than this plan's: "

@@ -113,6 +113,58 @@ def test_a_stopped_policy_is_no_longer_queried_and_its_last_command_is_held(mode
         ExecutionConfig(stop_after_s=0.0).validate()
 
 
+class DonePolicy(ScriptedPolicy):
+    """A scripted policy with a done head: done from policy step ``done_from`` on, at each chunk step."""
+
+    predicts_done = True
+    cameras = ()
+
+    def __init__(self, done_from, probability=1.0, **kwargs):
+        super().__init__(**kwargs)
+        self.done_from, self.probability, self.queried_at = done_from, probability, []
+
+    def predict_with_done(self, state, images):
+        step = 10 * len(self.queried_at) if self.execute_steps == 10 else len(self.queried_at)
+        self.queried_at.append(step)
+        done = np.where(step + np.arange(self.chunk_size) >= self.done_from, self.probability, 0.0)
+        return self.predict(state, images), done
+
+
+@pytest.mark.parametrize("mode", ["chunk", "ensemble"])
+def test_a_policy_that_predicts_done_stops_itself_once_done_stays_high(mode):
+    # Done from policy step 15 on; confirmed after 0.05 s (5 steps): stopped from step 20 on.
+    policy = DonePolicy(done_from=15, chunk_size=10)
+    policy.execute_steps = 10 if mode == "chunk" else 1
+    execution = ExecutionConfig(mode=mode, done_confirm_s=0.05)
+    station = _station(policy, execution, cameras=None)
+    context, logs = _run(station, 0.5, "leader_command")
+    system = station.GetSubsystemByName("policy")
+    counts = system.counts(context)
+    # Steps 15…19 read probability 1 (from the chunk, or ensembled from chunks that all agree).
+    assert system.done_time(context) == pytest.approx(0.19)
+    assert policy.calls == counts["queries"] == (2 if mode == "chunk" else 20)
+    command = logs["leader_command"]
+    stop = round(system.done_time(context) * 1000) + 10  # the hold's ramp reaches the last command
+    held = command[stop + 1 :]
+    np.testing.assert_array_equal(held[:, :NUM_JOINTS], np.tile(command[stop, :NUM_JOINTS], (len(held), 1)))
+    np.testing.assert_array_equal(held[:, NUM_JOINTS : 2 * NUM_JOINTS], 0.0)
+
+
+def test_a_done_probability_below_the_threshold_or_run_past_done_does_not_stop_the_policy():
+    for policy, execution in (
+        (DonePolicy(done_from=5, probability=0.4), ExecutionConfig(mode="ensemble")),
+        (DonePolicy(done_from=5), ExecutionConfig(mode="ensemble", stop_when_done=False)),
+    ):
+        policy.execute_steps = 1
+        station = _station(policy, execution, cameras=None)
+        context, _ = _run(station, 0.3)
+        system = station.GetSubsystemByName("policy")
+        assert system.done_time(context) is None
+        assert system.counts(context)["queries"] == 30
+    with pytest.raises(ConfigError, match="done_threshold"):
+        ExecutionConfig(done_threshold=1.5).validate()
+
+
 def test_first_order_hold_ramps_to_the_next_command_with_a_consistent_velocity():
     target = np.concatenate([HOME + 0.05, np.zeros(NUM_JOINTS), np.full(NUM_JOINTS, 0.2)])
 
@@ -185,7 +237,7 @@ def _runaway(chunk, calls):
 @pytest.mark.parametrize("mode", ["chunk", "ensemble"])
 @pytest.mark.parametrize("corrupt", [_nan, _runaway], ids=["nan", "out_of_range"])
 def test_unsafe_predictions_never_reach_the_motors(mode, corrupt, caplog):
-    from biact_drake.evaluate import _follower_joints, _joint_limits
+    from biact_drake.evaluate import _follower_joints
 
     station = _station(ScriptedPolicy(chunk_size=10, corrupt=corrupt), ExecutionConfig(mode=mode))
     with caplog.at_level(logging.WARNING, logger="biact_drake.policy.system"):
@@ -205,8 +257,9 @@ def test_unsafe_predictions_never_reach_the_motors(mode, corrupt, caplog):
     assert np.all(np.isfinite(command)) and np.all(np.abs(command[:, 10:]) < 6)
     assert np.abs(logs["current"]).max() <= StationConfig().nominal.current_limit + 1e-9
     plant = station.GetSubsystemByName("plant")
-    indices, lower, upper = _joint_limits(plant, _follower_joints(plant))
-    theta = logs["plant_state"][:, indices]
+    follower = _follower_joints(plant)
+    lower, upper, _ = follower.motor_limits(plant)
+    theta = follower.motor_positions(logs["plant_state"][:, : plant.num_positions()])
     assert np.all(theta >= lower - 0.01) and np.all(theta <= upper + 0.01)
     # θ is held and ω = 0 from the first held step on.
     held = command[250:]

@@ -122,6 +122,25 @@ def _eval(*args: str) -> int:
     return cli.main(["eval", *args])
 
 
+def test_a_policy_with_a_done_head_stops_itself_in_a_trial(pick_place_collection, tmp_path):
+    directory, _, _ = pick_place_collection
+    config = tiny_config(image_height=96, image_width=128, steps=2, val_every=2, chunk_size=20, done_seconds=0.5)
+    path = train(directory, config, tmp_path, progress=False, log=lambda _: None).last
+    (job,) = ev.plan_trials("pick_place", ["foam_ball"], 1, 0)
+    results = {}
+    # A threshold any probability passes: the real policy's probabilities reach the stop rule.
+    for stop_when_done in (True, False):
+        execution = ExecutionConfig(mode="ensemble", done_threshold=1e-9, stop_when_done=stop_when_done)
+        setup = ev.EvalSetup(policy=str(path), task="pick_place", execution=execution, time_cap=0.5)
+        results[stop_when_done] = ev.run_trial(setup, job)
+    assert results[True].done_s == pytest.approx(0.19)  # confirmed after 0.2 s (20 steps)
+    assert results[True].queries == 20 and results[True].held_steps == 0
+    assert results[False].done_s is None and results[False].queries == 50
+    summary = ev.summarize_trials([results[True]])
+    assert summary["stopped_done"] == {"trials": 1, "successes": 0, "mean_done_s": pytest.approx(0.19)}
+    assert "stopped itself in 1 trial(s)" in ev.results_table(summary)
+
+
 def test_eval_writes_every_output_and_the_same_seed_gives_the_same_result(checkpoint, tmp_path, capsys):
     common = ["--policy", str(checkpoint), "--task", "pick_place", "--objects", "canele", "--trials", "2"]
     common += ["--time-cap", "1.0", "--json"]
@@ -364,3 +383,21 @@ def test_a_trial_is_not_at_rest_while_the_followers_gripper_moves():
     assert not ev._decided("pick_place", done, positions, speeds, rate)
     states[:, gripper] = 0.0
     assert ev._decided("pick_place", done, positions, arm.motor_velocities(states[:, nq:]), rate)
+
+
+def test_an_evaluation_begun_before_a_config_field_was_added_is_the_same_evaluation():
+    from pydrake.common.yaml import yaml_dump_typed
+
+    current = {"execution_config": yaml_dump_typed(ExecutionConfig(mode="ensemble")), "time_cap": None}
+    # An execution config as an earlier version wrote it: without the done fields added since.
+    before = "\n".join(
+        line for line in current["execution_config"].splitlines() if not line.startswith(("stop_when_done", "done_"))
+    )
+    assert before != current["execution_config"]
+    assert ev.signature_differences({**current, "execution_config": before}, current) == []
+    other = {**current, "execution_config": yaml_dump_typed(ExecutionConfig(mode="chunk"))}
+    assert ev.signature_differences(other, current) == ["execution_config"]
+    assert ev.signature_differences({**current, "execution_config": "no_such_field: 1"}, current) == [
+        "execution_config"
+    ]
+    assert ev.signature_differences({**current, "time_cap": 5.0}, current) == ["time_cap"]

@@ -72,6 +72,8 @@ def test_a_config_based_on_another_states_only_what_differs(tmp_path):
         (dict(backbone_weights="r18.pth", backbone_width=32, backbone_norm="frozen_batchnorm"), "width 64"),
         (dict(lr=0.0), "lr"),
         (dict(dropout=1.5), "dropout"),
+        (dict(done_seconds=-0.5), "done_seconds"),
+        (dict(done_seconds=0.5, done_loss_weight=0.0), "done_loss_weight"),
         (dict(std_floor=0.0), "std_floor"),
         (dict(kl_weight=float("nan")), "kl_weight"),
         (dict(force_loss_weight=0.0), "force_loss_weight"),

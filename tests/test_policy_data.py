@@ -118,6 +118,17 @@ def test_chunks_past_the_episode_end_are_padded(episodes):
     assert item["is_pad"].tolist() == [False] * 3 + [True] * (config.chunk_size - 3)
 
 
+def test_done_labels_mark_the_last_done_seconds_and_every_step_past_the_end(episodes):
+    k = tiny_config().chunk_size
+    dataset = EpisodeDataset(episodes, tiny_config(done_seconds=0.05))  # 5 steps at 100 Hz
+    assert dataset[0]["done"].tolist() == [0.0] * k
+    # From t = L - 8 the chunk's steps 3… lie in the last 5 (and its steps 8… past the end).
+    assert dataset[EPISODE_LENGTH - 8]["done"].tolist() == [0.0] * 3 + [1.0] * (k - 3)
+    # Without a done head only the steps past the end are done.
+    plain = EpisodeDataset(episodes, tiny_config())
+    assert plain[EPISODE_LENGTH - 3]["done"].tolist() == [0.0] * 3 + [1.0] * (k - 3)
+
+
 def test_w_o_force_drops_the_torques(episodes):
     dataset = EpisodeDataset(episodes, tiny_config(use_force=False))
     item = dataset[0]

@@ -23,12 +23,14 @@ def test_shapes_of_both_variants(use_force, dim):
     images = torch.rand(batch, 2, 3, config.image_height, config.image_width)
     actions = torch.randn(batch, k, dim)
     is_pad = torch.zeros(batch, k, dtype=torch.bool)
-    chunk, mu, logvar = model(state, images, actions, is_pad)
-    assert chunk.shape == (batch, k, dim)
+    chunk, mu, logvar, done = model(state, images, actions, is_pad)
+    assert chunk.shape == (batch, k, dim) and done is None  # no done head by default, as in ACT
     assert mu.shape == logvar.shape == (batch, config.latent_dim)
     model.eval()
-    chunk, mu, logvar = model(state[:1], images[:1])
+    chunk, mu, logvar, _ = model(state[:1], images[:1])
     assert chunk.shape == (1, k, dim) and mu is None and logvar is None
+    with_done = ACT(tiny_config(use_force=use_force, done_seconds=0.5))
+    assert with_done(state, images, actions, is_pad)[3].shape == (batch, k)
 
 
 def test_the_decoder_layer_count_is_real():
@@ -36,7 +38,7 @@ def test_the_decoder_layer_count_is_real():
     config = tiny_config(decoder_layers=3)
     model = ACT(config)
     assert len(model.decoder) == 3
-    chunk, _, _ = model(torch.randn(2, 15), torch.rand(2, 2, 3, *config.image_size))
+    chunk, _, _, _ = model(torch.randn(2, 15), torch.rand(2, 2, 3, *config.image_size))
     chunk.square().sum().backward()
     for layer in model.decoder:
         assert layer.linear2.weight.grad.abs().sum() > 0

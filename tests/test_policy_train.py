@@ -109,6 +109,28 @@ def test_w_o_force_variant_trains_and_predicts(episodes, tmp_path):
         ActPolicy.load(result.last, use_force=True)
 
 
+def test_a_done_head_learns_where_the_demonstrations_end(episodes, tmp_path):
+    # The last 0.1 s (10 of 60 steps at 100 Hz) of every episode is labelled done.
+    result = train(episodes, tiny_config(done_seconds=0.1), tmp_path, progress=False, log=lambda _: None)
+    done_loss = load_checkpoint(result.last).training["history"]["train_done"]
+    assert len(done_loss) == 300 and np.mean(done_loss[-20:]) < np.mean(done_loss[:5]) / 4
+    policy = ActPolicy.load(result.last)
+    assert policy.predicts_done
+    for path in sorted(episodes.glob("*.hdf5")):
+        episode = read_episode(path)
+        done = [
+            policy.predict_with_done(episode.follower[t], {c: f[t] for c, f in episode.images.items()})[1][0]
+            for t in range(EPISODE_LENGTH)
+        ]
+        assert max(done[: EPISODE_LENGTH - 15]) < 0.5 < min(done[EPISODE_LENGTH - 5 :]), np.round(done, 2)
+    # A policy without the head predicts no done.
+    plain = ActPolicy.load(train(episodes, tiny_config(steps=1), tmp_path / "plain", progress=False, log=print).last)
+    assert (
+        not plain.predicts_done
+        and plain.predict_with_done(episode.follower[0], {c: f[0] for c, f in episode.images.items()})[1] is None
+    )
+
+
 def _assert_same_weights(path_a, path_b):
     a, b = load_checkpoint(path_a).model, load_checkpoint(path_b).model
     assert a.keys() == b.keys()

@@ -12,13 +12,15 @@
     [z -> linear, state -> linear] (B, 2, H) + learned pos
       -> transformer encoder over [z, state, image features] -> memory (B, S, H)
     k learned queries (B, k, H) -> transformer decoder (cross-attends memory) -> linear -> (B, k, D)
+                                                                       └─ done head (optional) -> (B, k) logits
 
 D = 15 for Bi-ACT ([θ, ω, τ]) and 10 without force ([θ, ω]); H = hidden_dim; all vectors are
 normalised (policy.normalization). Layers are DETR's post-norm layers with the position
 embedding added to queries and keys at every layer, as in ACT. Two deliberate departures: the
 decoder layer count is real (ACT builds 7 and reads the first), and each camera's tokens get a
 learned camera embedding (ACT's cameras share one position pattern and are told apart only by
-content).
+content). A third, optional (``done_seconds`` > 0): a done head reads the same decoder outputs and
+gives one logit per chunk step, "the task is done at t + i", so that a policy can stop itself.
 """
 
 from __future__ import annotations
@@ -147,6 +149,7 @@ class ACT(nn.Module):
         self.decoder = nn.ModuleList(DecoderLayer(*layer) for _ in range(config.decoder_layers))
         self.decoder_norm = nn.LayerNorm(dim)
         self.action_head = nn.Linear(dim, d)
+        self.done_head = nn.Linear(dim, 1) if config.has_done_head else None
 
         for name, p in self.named_parameters():
             if not name.startswith("backbone.") and p.dim() > 1:
@@ -184,11 +187,11 @@ class ACT(nn.Module):
         images: torch.Tensor,
         actions: torch.Tensor | None = None,
         is_pad: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        """(B, D), (B, N_cam, 3, h, w)[, (B, k, D), (B, k)] -> chunk (B, k, D), μ, log σ².
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+        """(B, D), (B, N_cam, 3, h, w)[, (B, k, D), (B, k)] -> chunk (B, k, D), μ, log σ², done logits (B, k).
 
         With ``actions`` the latent comes from the posterior (sampled in training mode, its mean in
-        eval mode); without, z = 0 and μ, log σ² are None.
+        eval mode); without, z = 0 and μ, log σ² are None. The done logits are None without a done head.
         """
         batch, cameras = images.shape[:2]
         if cameras != len(self.config.cameras):
@@ -216,7 +219,9 @@ class ACT(nn.Module):
         x = None  # the decoder's input is zeros; its first layer knows
         for layer in self.decoder:
             x = layer(x, self.queries, tokens, token_pos)
-        return self.action_head(self.decoder_norm(x)), mu, logvar
+        x = self.decoder_norm(x)  # (B, k, H)
+        done = None if self.done_head is None else self.done_head(x).squeeze(-1)  # (B, k)
+        return self.action_head(x), mu, logvar, done
 
 
 def action_loss_weights(config: PolicyConfig) -> torch.Tensor:
@@ -253,3 +258,18 @@ def chunk_loss(
         kl = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(-1).mean()
     loss = l1 + kl_weight * kl
     return loss, {"loss": loss.item(), "l1": l1.item(), "kl": kl.item()}
+
+
+def batch_loss(model: ACT, batch: dict[str, torch.Tensor], config: PolicyConfig) -> tuple[torch.Tensor, dict]:
+    """The training objective of one collated batch (training and validation alike): the chunk
+    loss, plus ``done_loss_weight`` · the done head's binary cross-entropy where there is one."""
+    predicted, mu, logvar, done = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
+    loss, parts = chunk_loss(
+        predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight, action_loss_weights(config)
+    )
+    if done is not None:
+        # Every chunk step counts, padded ones too: past the episode's end the task is done.
+        bce = F.binary_cross_entropy_with_logits(done, batch["done"])
+        loss = loss + config.done_loss_weight * bce
+        parts = {**parts, "loss": loss.item(), "done": bce.item()}
+    return loss, parts

@@ -77,6 +77,7 @@ def bench_policy(
             "images": torch.rand(b, len(config.cameras), 3, config.image_height, config.image_width, device=device),
             "actions": torch.randn(b, k, d, device=device),
             "is_pad": torch.zeros(b, k, dtype=torch.bool, device=device),
+            "done": torch.zeros(b, k, device=device),
         }
         train_step(model, optimizer, batch, config)
         sync()

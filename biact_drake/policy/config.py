@@ -92,6 +92,15 @@ class PolicyConfig:
     # plain mean). Below 1 the shared network spends less of its fit on the object-dependent grip
     # torques; the torques are still predicted and still drive the controller. w/o force ignores it.
     force_loss_weight: float = 1.0
+    # Knowing when it is done (not in ACT; 0, the default, builds no such head). > 0: a done head
+    # beside the action head gives, for each chunk step i, the probability that the task is done
+    # at t + i, trained with binary cross-entropy (weight done_loss_weight) on labels that mark
+    # the last done_seconds of every demonstration, and every step past its end, as done. At run
+    # time the policy stops itself on it (ExecutionConfig.stop_when_done): a policy that undoes
+    # its work when run past the demonstrations' length (the drawer, shut, looks like the task's
+    # start) then holds still instead.
+    done_seconds: float = 0.0
+    done_loss_weight: float = 1.0
     # AdamW learning rate of everything but the backbone, and of the backbone.
     lr: float = 1e-5
     backbone_lr: float = 1e-5
@@ -120,6 +129,10 @@ class PolicyConfig:
     def state_dim(self) -> int:
         """Size of the follower state in and of each leader action out: 15 with force, 10 without."""
         return ARM_STATE_SIZE if self.use_force else 2 * NUM_JOINTS
+
+    @property
+    def has_done_head(self) -> bool:
+        return self.done_seconds > 0
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -192,6 +205,8 @@ class PolicyConfig:
         number("augment_force_noise", 0.0, 2.0)
         number("kl_weight", 0.0)
         number("force_loss_weight", 0.0, low_open=True)
+        number("done_seconds", 0.0, 60.0)
+        number("done_loss_weight", 0.0, low_open=True)
         number("lr", 0.0, low_open=True)
         number("backbone_lr", 0.0)
         number("weight_decay", 0.0)

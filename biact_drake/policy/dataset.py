@@ -127,7 +127,8 @@ class EpisodeDataset(torch.utils.data.Dataset):
     """Samples from episode files; normalised with ``stats`` (computed from these episodes if None).
 
     An item is a dict of tensors: ``state`` (D,) and ``actions`` (k, D) float32, normalised;
-    ``images`` (N_cam, 3, H, W) uint8; ``is_pad`` (k,) bool.
+    ``images`` (N_cam, 3, H, W) uint8; ``is_pad`` (k,) bool; ``done`` (k,) float32, 1 where step
+    t + i lies in the episode's last ``config.done_seconds`` or past its end (the done head's labels).
     """
 
     def __init__(self, paths: Sequence[str | Path], config: PolicyConfig, stats: NormStats | None = None):
@@ -145,6 +146,11 @@ class EpisodeDataset(torch.utils.data.Dataset):
         self._states = [self.stats.normalize_state(s).astype(np.float32) for s in self._states]
         self._actions = [self.stats.normalize_action(a).astype(np.float32) for a in self._actions]
         self.lengths = np.array([len(a) for a in self._actions])
+        # The first step of each episode that is labelled done (its own record rate).
+        self._done_from = [
+            length - round(config.done_seconds * e.record_rate_hz)
+            for length, e in zip(self.lengths, episodes, strict=True)
+        ]
         self._offsets = np.concatenate([[0], np.cumsum(self.lengths)])
         self._files: dict[int, h5py.File] = {}
 
@@ -176,11 +182,13 @@ class EpisodeDataset(torch.utils.data.Dataset):
         if valid < k:
             chunk = np.concatenate([chunk, np.repeat(chunk[-1:], k - valid, axis=0)])
         is_pad = np.arange(k) >= valid
+        done = t + np.arange(k) >= self._done_from[episode]
         return {
             "state": torch.from_numpy(self._states[episode][t]),
             "images": images_to_tensor(self.frames(episode, t), self.config),
             "actions": torch.from_numpy(np.ascontiguousarray(chunk)),
             "is_pad": torch.from_numpy(is_pad),
+            "done": torch.from_numpy(done.astype(np.float32)),
         }
 
     def close(self) -> None:

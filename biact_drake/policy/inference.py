@@ -22,6 +22,8 @@ class ActPolicy:
     ``predict`` takes the follower's 15-vector [θ, ω, τ] (the w/o-force variant ignores τ; a 10-vector
     [θ, ω] is accepted too) and one (H, W, 3) uint8 RGB frame per camera of the config (any size:
     resized like the training images), and returns a (k, D) array of leader [θ, ω(, τ)] with z = 0.
+    A policy trained with a done head (``config.done_seconds`` > 0) has ``predicts_done`` and
+    ``predict_with_done``, which also returns, per chunk step, its probability that the task is done.
     """
 
     def __init__(
@@ -77,8 +79,19 @@ class ActPolicy:
     def cameras(self) -> list[str]:
         return self.config.cameras
 
+    @property
+    def predicts_done(self) -> bool:
+        return self.config.has_done_head
+
     def predict(self, follower_state: np.ndarray, images: Mapping[str, np.ndarray]) -> np.ndarray:
         """(15,) or (D,) follower state, {camera: (H, W, 3) uint8} -> (k, D) leader chunk."""
+        return self.predict_with_done(follower_state, images)[0]
+
+    def predict_with_done(
+        self, follower_state: np.ndarray, images: Mapping[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """As :meth:`predict`, and the done head's (k,) probabilities that the task is done at each
+        step of the chunk, this one first (None without a done head)."""
         d = self.config.state_dim
         state = np.asarray(follower_state, dtype=np.float64).reshape(-1)
         if state.shape[0] == ARM_STATE_SIZE:
@@ -92,5 +105,6 @@ class ActPolicy:
         state_t = torch.as_tensor(self.stats.normalize_state(state), dtype=torch.float32, device=self.device)
         image_t = frames.to(self.device).float().div_(255.0)
         with torch.inference_mode():
-            chunk, _, _ = self.model(state_t[None], image_t[None])
-        return self.stats.unnormalize_action(chunk[0].double().cpu().numpy())
+            chunk, _, _, done = self.model(state_t[None], image_t[None])
+        probabilities = None if done is None else torch.sigmoid(done[0]).double().cpu().numpy()
+        return self.stats.unnormalize_action(chunk[0].double().cpu().numpy()), probabilities

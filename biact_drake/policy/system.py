@@ -10,7 +10,11 @@ The policy is anything with ``chunk_size`` (k), ``action_dim`` (D: 15 for Bi-ACT
 force) and ``predict(follower_state, images) -> (k, D)`` in physical units, e.g. an
 :class:`~biact_drake.policy.inference.ActPolicy`. A policy whose chunks depend on the step rather
 than on what it sees (the oracle, :class:`~biact_drake.policy.oracle.ReplayPolicy`) has
-``predict_at(step, follower_state, images)`` instead; the system passes it the policy step.
+``predict_at(step, follower_state, images)`` instead; the system passes it the policy step. A
+policy with ``predicts_done`` true also has ``predict_with_done(follower_state, images) -> ((k, D),
+(k,))``, its chunk and, per chunk step, the probability that the task is done then; the system
+executes that probability with the actions (a column of the chunk, ensembled alike) and stops the
+policy once it stays high (``ExecutionConfig.stop_when_done``).
 
 All work happens in one periodic unrestricted update at the policy rate: query (rendering the
 images only then), execute a chunk or ensemble, check the command, and set the hold. Everything
@@ -30,9 +34,9 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
-from biact_drake.arm import TRANSMISSION, ArmJoints
+from biact_drake.arm import ArmJoints
 from biact_drake.cameras import rgb_array
-from biact_drake.config import ARM_STATE_SIZE, MODEL_JOINTS, NUM_JOINTS, ExecutionConfig, NominalModelConfig
+from biact_drake.config import ARM_STATE_SIZE, NUM_JOINTS, ExecutionConfig, NominalModelConfig
 from biact_drake.episodes import CAMERA_NAMES
 from biact_drake.observers import discrete_affine_system
 from biact_drake.policy.ensembler import TemporalEnsembler
@@ -41,7 +45,7 @@ _log = logging.getLogger(__name__)
 
 # The counters of a run, in the order of the system's ``counts`` output.
 COUNTERS = ("steps", "queries", "renders", "held_steps", "rejected_chunks")
-_STEPS, _QUERIES, _RENDERS, _HELD, _REJECTED, _CHUNK_INDEX, _WARNED = range(7)
+_STEPS, _QUERIES, _RENDERS, _HELD, _REJECTED, _CHUNK_INDEX, _WARNED, _DONE_RUN, _DONE_STEP = range(9)
 
 
 class PolicyError(RuntimeError):
@@ -71,10 +75,7 @@ def command_limits(
     plant: MultibodyPlant, arm: ArmJoints, nominal: NominalModelConfig, execution: ExecutionConfig
 ) -> CommandLimits:
     """The :class:`CommandLimits` of ``arm`` in ``plant``."""
-    joints = [plant.GetJointByName(name, arm.instance) for name in MODEL_JOINTS]
-    position_low = np.array([j.position_lower_limits()[0] for j in joints]) / TRANSMISSION
-    position_high = np.array([j.position_upper_limits()[0] for j in joints]) / TRANSMISSION
-    velocity = np.array([j.velocity_upper_limits()[0] for j in joints]) / TRANSMISSION
+    position_low, position_high, velocity = arm.motor_limits(plant)
     torque = np.full(NUM_JOINTS, nominal.torque_constant * nominal.current_limit)
     clamp_lower = np.concatenate([position_low, -velocity, -torque])
     clamp_upper = np.concatenate([position_high, velocity, torque])
@@ -106,7 +107,9 @@ class BiActPolicySystem(LeafSystem):
     (D = 10) commands τ = 0. ``counts`` holds :data:`COUNTERS`.
 
     With ``execution.stop_after_s`` set, the updates from that time on neither query nor execute:
-    they hold the last command (θ and τ kept, ω = 0), as if an operator had pressed stop.
+    they hold the last command (θ and τ kept, ω = 0), as if an operator had pressed stop. A policy
+    that predicts done stops the same way once the executed done probability has stayed at or
+    above ``execution.done_threshold`` for ``execution.done_confirm_s`` (:meth:`done_time` says when).
 
     Safety: a command that is not finite or lies outside ``limits`` never leaves the system; the
     last safe command is held (θ and τ kept, ω = 0), the step is counted in ``held_steps``, and
@@ -153,15 +156,22 @@ class BiActPolicySystem(LeafSystem):
         self.camera_names = tuple(cameras if cameras is not None else getattr(policy, "cameras", CAMERA_NAMES))
         self._policy_name = getattr(policy, "name", type(policy).__name__)
         self._predict_at = getattr(policy, "predict_at", None)
+        # Whether the done probability is executed and stops the policy; it rides in the chunk as
+        # column D, so chunk mode steps through it and the ensembler averages it like an action.
+        self.stops_when_done = bool(
+            execution.stop_when_done and self._predict_at is None and getattr(policy, "predicts_done", False)
+        )
+        self.done_confirm_steps = max(1, round(execution.done_confirm_s * execution.rate_hz))
 
-        k, d = self.chunk_size, self.action_dim
+        k, width = self.chunk_size, self._chunk_width
         self._command = self.DeclareDiscreteState(initial_command)
         self._step = self.DeclareDiscreteState(np.zeros(ARM_STATE_SIZE))
         # Chunk mode: the chunk being executed. Ensemble mode: the ensembler's running sums.
-        self._chunk = self.DeclareDiscreteState(np.zeros(k * d))
+        self._chunk = self.DeclareDiscreteState(np.zeros(k * width))
         self._covered = self.DeclareDiscreteState(np.zeros(k))  # ensemble mode: the ensembler's counts
-        counters = np.zeros(7)
+        counters = np.zeros(9)
         counters[_CHUNK_INDEX] = self.execute_steps  # the first update queries
+        counters[_DONE_STEP] = -1  # the step at which the policy declared the task done; -1: not yet
         self._counters = self.DeclareDiscreteState(counters)
 
         self.follower_state_input = self.DeclareVectorInputPort("follower_state", ARM_STATE_SIZE)
@@ -183,6 +193,15 @@ class BiActPolicySystem(LeafSystem):
         values = self.GetMyContextFromRoot(root_context).get_discrete_state(self._counters).value()
         return {name: int(values[i]) for i, name in enumerate(COUNTERS)}
 
+    def done_time(self, root_context) -> float | None:
+        """When (s) the policy declared the task done and stopped itself, or None."""
+        step = self.GetMyContextFromRoot(root_context).get_discrete_state(self._counters).value()[_DONE_STEP]
+        return None if step < 0 else float(step * self.period)
+
+    @property
+    def _chunk_width(self) -> int:
+        return self.action_dim + self.stops_when_done
+
     def _calc_counts(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._counters).value()[: len(COUNTERS)])
 
@@ -201,6 +220,12 @@ class BiActPolicySystem(LeafSystem):
         try:
             if self._predict_at is not None:
                 chunk = self._predict_at(step, state, images)
+            elif self.stops_when_done:
+                chunk, done = self.policy.predict_with_done(state, images)
+                done = np.asarray(done, dtype=np.float64)
+                if done.shape != (self.chunk_size,):
+                    raise ValueError(f"its done probabilities have shape {done.shape}, expected ({self.chunk_size},)")
+                chunk = np.column_stack([np.asarray(chunk, dtype=np.float64), done])
             else:
                 chunk = self.policy.predict(state, images)
         except Exception as error:
@@ -208,10 +233,10 @@ class BiActPolicySystem(LeafSystem):
                 f"policy {self._policy_name} raised at t = {time:.3f} s (step {step}): {type(error).__name__}: {error}"
             ) from error
         chunk = np.asarray(chunk, dtype=np.float64)
-        if chunk.shape != (self.chunk_size, self.action_dim):
+        if chunk.shape != (self.chunk_size, self._chunk_width):
             raise PolicyError(
-                f"policy {self._policy_name} returned a chunk of shape {chunk.shape} at t = {time:.3f} s; "
-                f"expected ({self.chunk_size}, {self.action_dim})"
+                f"policy {self._policy_name} returned a chunk of shape {chunk.shape[:1] + (self.action_dim,)} "
+                f"at t = {time:.3f} s; expected ({self.chunk_size}, {self.action_dim})"
             )
         return chunk
 
@@ -226,9 +251,10 @@ class BiActPolicySystem(LeafSystem):
         step = int(counters[_STEPS])
         k, d = self.chunk_size, self.action_dim
         previous = np.array(context.get_discrete_state(self._command).value())
-        chunk = np.array(context.get_discrete_state(self._chunk).value()).reshape(k, d)
+        chunk = np.array(context.get_discrete_state(self._chunk).value()).reshape(k, self._chunk_width)
 
-        if self.stop_step is not None and step >= self.stop_step:
+        stopped_by_clock = self.stop_step is not None and step >= self.stop_step
+        if stopped_by_clock or counters[_DONE_STEP] >= 0:
             counters[_STEPS] += 1
             state.get_mutable_discrete_state(self._command).set_value(_held(previous))
             state.get_mutable_discrete_state(self._step).set_value(np.zeros(ARM_STATE_SIZE))
@@ -261,6 +287,15 @@ class BiActPolicySystem(LeafSystem):
             state.get_mutable_discrete_state(self._covered).set_value(ensembler.counts.astype(float))
             chunk = ensembler.sums
 
+        if self.stops_when_done and now is not None:
+            # The done probability of this step; stop (from the next step on) once it has stayed high.
+            high = bool(now[d] >= self.execution.done_threshold)  # NaN is not high
+            counters[_DONE_RUN] = counters[_DONE_RUN] + 1 if high else 0
+            if counters[_DONE_RUN] >= self.done_confirm_steps:
+                counters[_DONE_STEP] = step
+        if self.stops_when_done:
+            now = None if now is None else now[:d]
+            following = None if following is None else following[:d]
         # With the first-order hold the command is where the ramp arrives at the next update.
         target = self._as_command(following if self.execution.hold == "foh" else now)
         target = None if target is None else np.array(target, dtype=float)  # a copy: it may be clamped

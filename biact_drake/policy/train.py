@@ -22,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from biact_drake.episodes import list_episodes
-from biact_drake.policy.act import ACT, action_loss_weights, chunk_loss
+from biact_drake.policy.act import ACT, batch_loss
 from biact_drake.policy.checkpoint import Checkpoint, CheckpointError, git_revision, load_checkpoint, save_checkpoint
 from biact_drake.policy.config import PolicyConfig, PolicyConfigError
 from biact_drake.policy.dataset import (
@@ -104,10 +104,7 @@ def train_step(
 ) -> dict:
     """One optimiser step on a collated batch; returns the loss and its parts (floats)."""
     model.train()
-    predicted, mu, logvar = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
-    loss, parts = chunk_loss(
-        predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight, action_loss_weights(config)
-    )
+    loss, parts = batch_loss(model, batch, config)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if config.grad_clip_norm > 0:
@@ -123,10 +120,7 @@ def evaluate(model: ACT, dataset: EpisodeDataset, indices: list[list[int]], conf
     losses = []
     for batch_indices in indices:
         batch = to_device(stack_samples([dataset[i] for i in batch_indices]), device)
-        predicted, mu, logvar = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
-        loss, _ = chunk_loss(
-            predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight, action_loss_weights(config)
-        )
+        loss, _ = batch_loss(model, batch, config)
         losses.append(loss.item())
     return float(np.mean(losses))
 
@@ -353,6 +347,8 @@ def train(
                     history["train_loss"].append(parts["loss"])
                     history["train_l1"].append(parts["l1"])
                     history["train_kl"].append(parts["kl"])
+                    if "done" in parts:  # a run with a done head (a history from before has no such key)
+                        history.setdefault("train_done", []).append(parts["done"])
                     bar.update(1)
                     bar.set_postfix(loss=f"{parts['loss']:.4f}")
                     if step % config.val_every == 0 or step == config.steps:
@@ -399,7 +395,8 @@ def loss_figure(history: dict, title: str = "ACT"):
         ax.plot(steps, loss, color="tab:blue", alpha=0.25, linewidth=0.8)
         window = max(1, len(loss) // 50)
         smooth = np.convolve(loss, np.ones(window) / window, mode="valid")
-        ax.plot(steps[window - 1 :], smooth, color="tab:blue", label="train (L1 + β·KL)")
+        terms = "L1 + β·KL + done BCE" if history.get("train_done") else "L1 + β·KL"
+        ax.plot(steps[window - 1 :], smooth, color="tab:blue", label=f"train ({terms})")
     if history["val_step"]:
         ax.plot(history["val_step"], history["val_loss"], "o-", color="tab:orange", label="validation")
     ax.set_yscale("log")

@@ -161,6 +161,15 @@ def test_a_done_probability_below_the_threshold_or_run_past_done_does_not_stop_t
         system = station.GetSubsystemByName("policy")
         assert system.done_time(context) is None
         assert system.counts(context)["queries"] == 30
+    # A NaN probability is never "done": chunk mode steps through it, the ensembler rejects its chunk.
+    for mode in ("chunk", "ensemble"):
+        policy = DonePolicy(done_from=5, probability=np.nan)
+        policy.execute_steps = 10 if mode == "chunk" else 1
+        station = _station(policy, ExecutionConfig(mode=mode), cameras=None)
+        context, _ = _run(station, 0.3)
+        system = station.GetSubsystemByName("policy")
+        assert system.done_time(context) is None
+        assert system.counts(context)["rejected_chunks"] == (0 if mode == "chunk" else 30)
     with pytest.raises(ConfigError, match="done_threshold"):
         ExecutionConfig(done_threshold=1.5).validate()
 
@@ -277,6 +286,16 @@ def test_an_exception_in_the_policy_names_the_time_and_the_policy():
         _run(_station(ScriptedPolicy(corrupt=boom)), 0.3)
     with pytest.raises(PolicyError, match=r"shape \(3, 15\)"):
         _run(_station(ScriptedPolicy(corrupt=lambda chunk, calls: chunk[:3])), 0.05)
+    # A policy that predicts done: its own shapes are named, not the system's chunk with the done column.
+    narrow = DonePolicy(done_from=99, corrupt=lambda chunk, calls: chunk[:, :14])
+    narrow.execute_steps = 1
+    with pytest.raises(PolicyError, match=r"shape \(10, 14\)"):
+        _run(_station(narrow, ExecutionConfig(mode="ensemble"), cameras=None), 0.05)
+    short_done = DonePolicy(done_from=99)
+    short_done.execute_steps = 1
+    short_done.predict_with_done = lambda state, images: (np.zeros((10, 15)), np.zeros(3))
+    with pytest.raises(PolicyError, match=r"done probabilities have shape \(3,\)"):
+        _run(_station(short_done, ExecutionConfig(mode="ensemble"), cameras=None), 0.05)
 
 
 def test_a_context_is_reset_and_reused_for_the_next_trial():

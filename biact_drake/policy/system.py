@@ -234,9 +234,11 @@ class BiActPolicySystem(LeafSystem):
             ) from error
         chunk = np.asarray(chunk, dtype=np.float64)
         if chunk.shape != (self.chunk_size, self._chunk_width):
+            # The policy's own shape, without the done column the system appended.
+            shape = (chunk.shape[0], chunk.shape[1] - 1) if self.stops_when_done else chunk.shape
             raise PolicyError(
-                f"policy {self._policy_name} returned a chunk of shape {chunk.shape[:1] + (self.action_dim,)} "
-                f"at t = {time:.3f} s; expected ({self.chunk_size}, {self.action_dim})"
+                f"policy {self._policy_name} returned a chunk of shape {shape} at t = {time:.3f} s; "
+                f"expected ({self.chunk_size}, {self.action_dim})"
             )
         return chunk
 

@@ -306,6 +306,7 @@ def _execution(args: argparse.Namespace):
         force_channel=args.force_channel,
         stop_after_s=stop_time(args.task, args.stop_after),
         stop_when_done=not args.run_past_done,
+        done_after_motion_rad=args.done_after_motion,
     )
 
 
@@ -716,6 +717,14 @@ def _add_execution_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="a policy with a done head is not stopped when it predicts the task done (as ACT, which has none)",
     )
+    parser.add_argument(
+        "--done-after-motion",
+        type=float,
+        default=defaults.done_after_motion_rad,
+        metavar="RAD",
+        help="a done head's probability counts only once a follower joint has moved this far from its start "
+        f"(default: {defaults.done_after_motion_rad}; 0: from the first step)",
+    )
 
 
 def _add_object_color(parser: argparse.ArgumentParser) -> None:
@@ -1086,6 +1095,7 @@ NONNEGATIVE_FLAGS = (
     "workers",
     "execute_steps",
     "ensemble_rate",
+    "done_after_motion",
     "force_cutoff",
     "loader_workers",
     "snapshot_every",

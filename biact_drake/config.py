@@ -453,6 +453,12 @@ class ExecutionConfig(_Validated):
     stop_when_done: bool = True
     done_threshold: float = 0.5
     done_confirm_s: float = 0.2
+    # The done probability counts only once some follower joint has moved at least this far (rad,
+    # motor side) from where it stood at the first policy step: a task is not done before the
+    # policy has acted on it. Without it a head that cannot tell the first frame from the last
+    # (at the drawer's start the drawer is shut and the arm at home, as at its end) ends the trial
+    # before the arm moves. 0: the probability counts from the first step.
+    done_after_motion_rad: float = 0.2
 
     def validate(self):
         if self.mode not in EXECUTION_MODES:
@@ -474,6 +480,7 @@ class ExecutionConfig(_Validated):
             raise ConfigError(f"execution.stop_when_done must be true or false, got {self.stop_when_done!r}")
         check_number("execution.done_threshold", self.done_threshold, low=0.0, high=1.0, low_open=True)
         _scalar("execution.done_confirm_s", self.done_confirm_s, nonnegative=True)
+        _scalar("execution.done_after_motion_rad", self.done_after_motion_rad, nonnegative=True)
 
 
 def load_config(

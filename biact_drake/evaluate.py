@@ -103,6 +103,9 @@ class TrialResult:
     first_success_s: float | None = None
     # When a policy with a done head declared the task done and stopped itself (s), or None.
     done_s: float | None = None
+    # When the follower had moved far enough for the done probability to count
+    # (ExecutionConfig.done_after_motion_rad), or None (it never did, or the policy has no done head).
+    done_armed_s: float | None = None
     # Why the trial could not be run (a Ray worker lost twice, an exception); None when it ran.
     error: str | None = None
 
@@ -453,6 +456,7 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         episode=episode_path,
         first_success_s=first_success,
         done_s=policy_system.done_time(context),
+        done_armed_s=policy_system.armed_time(context),
     )
 
 

@@ -135,13 +135,15 @@ def test_a_policy_that_predicts_done_stops_itself_once_done_stays_high(mode):
     # Done from policy step 15 on; confirmed after 0.05 s (5 steps): stopped from step 20 on.
     policy = DonePolicy(done_from=15, chunk_size=10)
     policy.execute_steps = 10 if mode == "chunk" else 1
-    execution = ExecutionConfig(mode=mode, done_confirm_s=0.05)
+    # The scripted arm barely moves: the done probability counts from the first step.
+    execution = ExecutionConfig(mode=mode, done_confirm_s=0.05, done_after_motion_rad=0.0)
     station = _station(policy, execution, cameras=None)
     context, logs = _run(station, 0.5, "leader_command")
     system = station.GetSubsystemByName("policy")
     counts = system.counts(context)
     # Steps 15…19 read probability 1 (from the chunk, or ensembled from chunks that all agree).
     assert system.done_time(context) == pytest.approx(0.19)
+    assert system.armed_time(context) == 0.0
     assert policy.calls == counts["queries"] == (2 if mode == "chunk" else 20)
     command = logs["leader_command"]
     stop = round(system.done_time(context) * 1000) + 10  # the hold's ramp reaches the last command
@@ -152,7 +154,7 @@ def test_a_policy_that_predicts_done_stops_itself_once_done_stays_high(mode):
 
 def test_a_done_probability_below_the_threshold_or_run_past_done_does_not_stop_the_policy():
     for policy, execution in (
-        (DonePolicy(done_from=5, probability=0.4), ExecutionConfig(mode="ensemble")),
+        (DonePolicy(done_from=5, probability=0.4), ExecutionConfig(mode="ensemble", done_after_motion_rad=0.0)),
         (DonePolicy(done_from=5), ExecutionConfig(mode="ensemble", stop_when_done=False)),
     ):
         policy.execute_steps = 1
@@ -165,13 +167,49 @@ def test_a_done_probability_below_the_threshold_or_run_past_done_does_not_stop_t
     for mode in ("chunk", "ensemble"):
         policy = DonePolicy(done_from=5, probability=np.nan)
         policy.execute_steps = 10 if mode == "chunk" else 1
-        station = _station(policy, ExecutionConfig(mode=mode), cameras=None)
+        station = _station(policy, ExecutionConfig(mode=mode, done_after_motion_rad=0.0), cameras=None)
         context, _ = _run(station, 0.3)
         system = station.GetSubsystemByName("policy")
         assert system.done_time(context) is None
         assert system.counts(context)["rejected_chunks"] == (0 if mode == "chunk" else 30)
     with pytest.raises(ConfigError, match="done_threshold"):
         ExecutionConfig(done_threshold=1.5).validate()
+
+
+class ReachingDonePolicy(DonePolicy):
+    """Done from the first step, while its chunks drive the first joint forward at about 1 rad/s."""
+
+    def predict(self, state, images):
+        chunk = super().predict(state, images)
+        chunk[:, 0] = state[0] + 0.01 * np.arange(1, self.chunk_size + 1)
+        return chunk
+
+
+def test_done_counts_only_once_the_follower_has_moved_from_its_start():
+    # A head that says "done" from the first frame (as one that cannot tell the start from the end).
+    execution = ExecutionConfig(mode="ensemble", done_confirm_s=0.05, done_after_motion_rad=0.1)
+    still = DonePolicy(done_from=0, chunk_size=10)
+    still.execute_steps = 1
+    station = _station(still, execution, cameras=None)
+    context, _ = _run(station, 0.3)
+    system = station.GetSubsystemByName("policy")
+    assert system.armed_time(context) is None and system.done_time(context) is None
+    assert system.counts(context)["queries"] == 30  # never stopped: the arm has not left its start
+
+    reaching = ReachingDonePolicy(done_from=0, chunk_size=10)
+    reaching.execute_steps = 1
+    station = _station(reaching, execution, cameras=None)
+    context, logs = _run(station, 0.6, "follower_state")
+    system = station.GetSubsystemByName("policy")
+    armed = system.armed_time(context)
+    assert armed is not None and 0.05 < armed < 0.5
+    assert system.done_time(context) == pytest.approx(armed + 0.04)  # five steps high, counted from there
+    # The follower had moved 0.1 rad at the step it armed, and not before.
+    theta = logs["follower_state"][:, 0]
+    moved = np.abs(theta - theta[0])
+    assert moved[round(armed * 1000) - 15] < 0.1 <= moved[round(armed * 1000) + 1]
+    with pytest.raises(ConfigError, match="done_after_motion_rad"):
+        ExecutionConfig(done_after_motion_rad=-0.1).validate()
 
 
 def test_first_order_hold_ramps_to_the_next_command_with_a_consistent_velocity():

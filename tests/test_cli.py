@@ -86,6 +86,7 @@ def test_diagram_draws_both_stations(tmp_path):
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--stop-after", "soon"], "--stop-after"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--stop-after", "-1"], "--stop-after"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--ensemble-rate", "-0.1"], "--ensemble-rate"),
+        (["eval", "--policy", "x.pt", "--task", "pick_place", "--done-after-motion", "-1"], "--done-after-motion"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--object-color", "1,0"], "--object-color"),
         (["run", "--policy", "x.pt", "--object-color", "0.5,0.5,2"], "--object-color"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--threads", "0"], "--threads"),

@@ -130,10 +130,13 @@ def test_a_policy_with_a_done_head_stops_itself_in_a_trial(pick_place_collection
     results = {}
     # A threshold any probability passes: the real policy's probabilities reach the stop rule.
     for stop_when_done in (True, False):
-        execution = ExecutionConfig(mode="ensemble", done_threshold=1e-9, stop_when_done=stop_when_done)
+        execution = ExecutionConfig(
+            mode="ensemble", done_threshold=1e-9, stop_when_done=stop_when_done, done_after_motion_rad=0.0
+        )
         setup = ev.EvalSetup(policy=str(path), task="pick_place", execution=execution, time_cap=0.5)
         results[stop_when_done] = ev.run_trial(setup, job)
     assert results[True].done_s == pytest.approx(0.19)  # confirmed after 0.2 s (20 steps)
+    assert results[True].done_armed_s == 0.0 and results[False].done_armed_s is None
     assert results[True].queries == 20 and results[True].held_steps == 0
     assert results[False].done_s is None and results[False].queries == 50
     summary = ev.summarize_trials([results[True]])

@@ -45,7 +45,7 @@ _log = logging.getLogger(__name__)
 
 # The counters of a run, in the order of the system's ``counts`` output.
 COUNTERS = ("steps", "queries", "renders", "held_steps", "rejected_chunks")
-_STEPS, _QUERIES, _RENDERS, _HELD, _REJECTED, _CHUNK_INDEX, _WARNED, _DONE_RUN, _DONE_STEP = range(9)
+_STEPS, _QUERIES, _RENDERS, _HELD, _REJECTED, _CHUNK_INDEX, _WARNED, _DONE_RUN, _DONE_STEP, _ARMED_STEP = range(10)
 
 
 class PolicyError(RuntimeError):
@@ -109,7 +109,9 @@ class BiActPolicySystem(LeafSystem):
     With ``execution.stop_after_s`` set, the updates from that time on neither query nor execute:
     they hold the last command (θ and τ kept, ω = 0), as if an operator had pressed stop. A policy
     that predicts done stops the same way once the executed done probability has stayed at or
-    above ``execution.done_threshold`` for ``execution.done_confirm_s`` (:meth:`done_time` says when).
+    above ``execution.done_threshold`` for ``execution.done_confirm_s`` (:meth:`done_time` says when),
+    counting only from the step at which some follower joint has first moved
+    ``execution.done_after_motion_rad`` from where it stood at the first step (:meth:`armed_time`).
 
     Safety: a command that is not finite or lies outside ``limits`` never leaves the system; the
     last safe command is held (θ and τ kept, ω = 0), the step is counted in ``held_steps``, and
@@ -169,10 +171,12 @@ class BiActPolicySystem(LeafSystem):
         # Chunk mode: the chunk being executed. Ensemble mode: the ensembler's running sums.
         self._chunk = self.DeclareDiscreteState(np.zeros(k * width))
         self._covered = self.DeclareDiscreteState(np.zeros(k))  # ensemble mode: the ensembler's counts
-        counters = np.zeros(9)
+        counters = np.zeros(10)
         counters[_CHUNK_INDEX] = self.execute_steps  # the first update queries
         counters[_DONE_STEP] = -1  # the step at which the policy declared the task done; -1: not yet
+        counters[_ARMED_STEP] = -1  # the first step at which the follower had moved far enough for done
         self._counters = self.DeclareDiscreteState(counters)
+        self._start_position = self.DeclareDiscreteState(np.zeros(NUM_JOINTS))  # θ at the first step
 
         self.follower_state_input = self.DeclareVectorInputPort("follower_state", ARM_STATE_SIZE)
         self.image_inputs = {
@@ -196,6 +200,12 @@ class BiActPolicySystem(LeafSystem):
     def done_time(self, root_context) -> float | None:
         """When (s) the policy declared the task done and stopped itself, or None."""
         step = self.GetMyContextFromRoot(root_context).get_discrete_state(self._counters).value()[_DONE_STEP]
+        return None if step < 0 else float(step * self.period)
+
+    def armed_time(self, root_context) -> float | None:
+        """When (s) the follower had first moved ``execution.done_after_motion_rad`` from its start,
+        from which on the done probability counts; None if it never did or nothing predicts done."""
+        step = self.GetMyContextFromRoot(root_context).get_discrete_state(self._counters).value()[_ARMED_STEP]
         return None if step < 0 else float(step * self.period)
 
     @property
@@ -289,7 +299,9 @@ class BiActPolicySystem(LeafSystem):
             state.get_mutable_discrete_state(self._covered).set_value(ensembler.counts.astype(float))
             chunk = ensembler.sums
 
-        if self.stops_when_done and now is not None:
+        if self.stops_when_done and counters[_ARMED_STEP] < 0:
+            self._arm_done(context, state, counters, step)
+        if self.stops_when_done and now is not None and counters[_ARMED_STEP] >= 0:
             # The done probability of this step; stop (from the next step on) once it has stayed high.
             high = bool(now[d] >= self.execution.done_threshold)  # NaN is not high
             counters[_DONE_RUN] = counters[_DONE_RUN] + 1 if high else 0
@@ -320,6 +332,17 @@ class BiActPolicySystem(LeafSystem):
         state.get_mutable_discrete_state(self._step).set_value(ramp)
         state.get_mutable_discrete_state(self._chunk).set_value(np.asarray(chunk, dtype=float).ravel())
         state.get_mutable_discrete_state(self._counters).set_value(counters)
+
+    def _arm_done(self, context, state, counters: np.ndarray, step: int) -> None:
+        """Sets ``counters[_ARMED_STEP]`` once the follower has moved far enough from its first pose."""
+        position = np.array(self.follower_state_input.Eval(context))[:NUM_JOINTS]
+        if step == 0:
+            state.get_mutable_discrete_state(self._start_position).set_value(position)
+            start = position
+        else:
+            start = context.get_discrete_state(self._start_position).value()
+        if np.max(np.abs(position - start)) >= self.execution.done_after_motion_rad:
+            counters[_ARMED_STEP] = step
 
 
 def _held(command: np.ndarray) -> np.ndarray:

@@ -575,6 +575,7 @@ def cmd_probe(args: argparse.Namespace) -> int:
                 f"    {r['time_s']:6.2f} s  at {r['angle_rad']:5.2f}  plan {r['plan_first_rad']:5.2f} → "
                 f"min {r['plan_min_rad']:5.2f} (+{r['plan_min_after_s']:.2f} s), "
                 f"max {r['plan_max_rad']:5.2f} (+{r['plan_max_after_s']:.2f} s)"
+                + (f", done {r['done_first']:.2f} (chunk max {r['done_max']:.2f})" if "done_first" in r else "")
             )
     for key in ("csv", "plot"):
         if key in result:

@@ -142,6 +142,20 @@ def test_a_policy_with_a_done_head_stops_itself_in_a_trial(pick_place_collection
     summary = ev.summarize_trials([results[True]])
     assert summary["stopped_done"] == {"trials": 1, "successes": 0, "mean_done_s": pytest.approx(0.19)}
     assert "stopped itself in 1 trial(s)" in ev.results_table(summary)
+    # The probe reads the head along a recorded episode: the probability at each query's step.
+    from biact_drake.episodes import read_episode
+    from biact_drake.policy.probe import plan_along, plan_summary
+
+    _, jobs, _ = pick_place_collection
+    episode = read_episode(jobs[0].path)
+    policy = ActPolicy.load(path)
+    plans = plan_along(policy, episode, every_s=2.0)
+    frames = {c: episode.images[c][plans[1].index] for c in policy.cameras}
+    chunk, done = policy.predict_with_done(episode.follower[plans[1].index], frames)
+    np.testing.assert_array_equal(plans[1].chunk, chunk)
+    np.testing.assert_array_equal(plans[1].done, done)
+    rows = plan_summary(episode, plans, "gripper")
+    assert rows[1]["done_first"] == done[0] and rows[1]["done_max"] == done.max()
 
 
 def test_eval_writes_every_output_and_the_same_seed_gives_the_same_result(checkpoint, tmp_path, capsys):

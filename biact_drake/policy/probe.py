@@ -9,6 +9,8 @@ and keeps the chunk it plans at each. Two questions it answers directly:
   with the w/o-force policy too.
 - Does an input matter there? ``force_scale`` multiplies the τ̂ the policy reads (0: none), so a
   Bi-ACT plan with and without its force input can be compared on the same frames.
+- Can a done head tell the start from the end? A policy with one also gives, per query, the
+  probability that the task is done (at the query's own step, and the chunk's largest).
 
 Along a demonstration the recorded commands are the leader's, what training fits:
 :func:`plan_error` is each output's open-loop error against them, the figure to compare runs by
@@ -38,11 +40,13 @@ class ProbeError(UserError, ValueError):
 
 @dc.dataclass
 class Plan:
-    """One query: the episode's sample ``index`` (time ``time_s``) and the (k, D) chunk planned there."""
+    """One query: the episode's sample ``index`` (time ``time_s``) and the (k, D) chunk planned there,
+    with the (k,) done probabilities of a policy that predicts done (else None)."""
 
     index: int
     time_s: float
     chunk: np.ndarray
+    done: np.ndarray | None = None
 
 
 def plan_along(
@@ -60,12 +64,17 @@ def plan_along(
     indices = range(round(start_s * rate), len(episode), max(1, round(every_s * rate)))
     if not indices:
         raise ProbeError(f"the episode ends ({len(episode) / rate:.2f} s) before the first query at {start_s} s")
+    predicts_done = getattr(policy, "predicts_done", False)
     plans = []
     for index in indices:
         state = episode.follower[index].copy()
         state[2 * NUM_JOINTS :] *= force_scale  # [θ, ω, τ̂]
         frames = {name: episode.images[name][index] for name in policy.cameras}
-        plans.append(Plan(index, index / rate, policy.predict(state, frames)))
+        if predicts_done:
+            chunk, done = policy.predict_with_done(state, frames)
+            plans.append(Plan(index, index / rate, chunk, np.asarray(done, dtype=float)))
+        else:
+            plans.append(Plan(index, index / rate, policy.predict(state, frames)))
     return plans
 
 
@@ -102,7 +111,8 @@ def joint_index(joint: str) -> int:
 
 def plan_summary(episode: Episode, plans: Sequence[Plan], joint: str) -> list[dict]:
     """Per query, for one joint's angle: where it was, the command executed there, and the plan's
-    first, smallest and largest value (with the time, after the query, of the extremes)."""
+    first, smallest and largest value (with the time, after the query, of the extremes); for a
+    policy that predicts done, also its done probability at the query's step and the chunk's largest."""
     j = joint_index(joint)
     rate = episode.record_rate_hz
     rows = []
@@ -120,6 +130,9 @@ def plan_summary(episode: Episode, plans: Sequence[Plan], joint: str) -> list[di
                 "plan_max_after_s": float(np.argmax(planned) / rate),
             }
         )
+        if plan.done is not None:
+            rows[-1]["done_first"] = float(plan.done[0])
+            rows[-1]["done_max"] = float(plan.done.max())
     return rows
 
 

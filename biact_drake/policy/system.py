@@ -199,13 +199,16 @@ class BiActPolicySystem(LeafSystem):
 
     def done_time(self, root_context) -> float | None:
         """When (s) the policy declared the task done and stopped itself, or None."""
-        step = self.GetMyContextFromRoot(root_context).get_discrete_state(self._counters).value()[_DONE_STEP]
-        return None if step < 0 else float(step * self.period)
+        return self._step_time(root_context, _DONE_STEP)
 
     def armed_time(self, root_context) -> float | None:
         """When (s) the follower had first moved ``execution.done_after_motion_rad`` from its start,
         from which on the done probability counts; None if it never did or nothing predicts done."""
-        step = self.GetMyContextFromRoot(root_context).get_discrete_state(self._counters).value()[_ARMED_STEP]
+        return self._step_time(root_context, _ARMED_STEP)
+
+    def _step_time(self, root_context, counter: int) -> float | None:
+        """The time (s) of the policy step a counter holds, or None where it holds -1 (not yet)."""
+        step = self.GetMyContextFromRoot(root_context).get_discrete_state(self._counters).value()[counter]
         return None if step < 0 else float(step * self.period)
 
     @property

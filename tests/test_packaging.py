@@ -8,27 +8,32 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def test_wheel_ships_the_models_and_they_load_from_another_directory(tmp_path):
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory) -> tuple[Path, Path]:
+    """The project built as a non-editable wheel and installed into a folder of its own: (wheel, site)."""
+    folder = tmp_path_factory.mktemp("wheel")
     subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pip",
-            "wheel",
-            "--no-deps",
-            "--no-build-isolation",
-            "-q",
-            "-w",
-            str(tmp_path),
-            str(ROOT),
-        ],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(folder), str(ROOT)],
         check=True,
         capture_output=True,
     )
-    (wheel,) = tmp_path.glob("biact_drake-*.whl")
+    (wheel,) = folder.glob("biact_drake-*.whl")
+    target = folder / "site"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+        check=True,
+        capture_output=True,
+    )
+    return wheel, target
+
+
+def test_wheel_ships_the_models_and_they_load_from_another_directory(installed, tmp_path):
+    wheel, target = installed
     names = set(zipfile.ZipFile(wheel).namelist())
     for model in (
         "package.xml",
@@ -49,12 +54,6 @@ def test_wheel_ships_the_models_and_they_load_from_another_directory(tmp_path):
     ):
         assert f"biact_drake/{part}" in names, part
 
-    target = tmp_path / "site"
-    subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
-        check=True,
-        capture_output=True,
-    )
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     probe = (
@@ -81,37 +80,15 @@ def test_wheel_ships_the_models_and_they_load_from_another_directory(tmp_path):
 SHIPPED = sorted((ROOT / "models" / "policies").glob("*.pt"))
 
 
-def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(tmp_path):
+def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(installed, tmp_path):
     """Each shipped checkpoint loads with ActPolicy.load from an installed wheel and drives a short
     trial without a held step; the README's first command (its `biact-drake run`) works there."""
+    wheel, target = installed
     assert {p.name for p in SHIPPED} == {"pick_place_bi_act.pt", "pick_place_no_force.pt", "drawer_bi_act.pt"}
     for path in SHIPPED:
         assert path.stat().st_size <= 20e6, path
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pip",
-            "wheel",
-            "--no-deps",
-            "--no-build-isolation",
-            "-q",
-            "-w",
-            str(tmp_path),
-            str(ROOT),
-        ],
-        check=True,
-        capture_output=True,
-    )
-    (wheel,) = tmp_path.glob("biact_drake-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     assert all(f"biact_drake/models/policies/{p.name}" in names for p in SHIPPED)
-    target = tmp_path / "site"
-    subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
-        check=True,
-        capture_output=True,
-    )
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = {"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1", "HOME": str(tmp_path)}
@@ -140,8 +117,9 @@ def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(
     readme = (ROOT / "README.md").read_text()
     command = readme.split("```bash\n", 1)[1].split("\n", 1)[0].split("&& .venv/bin/")[-1].split()
     assert command[0] == "biact-drake" and command[1] == "run", command
+    # Cut to 3 s of the trial: what is checked is that the command runs, shows and reports.
     run = subprocess.run(
-        [sys.executable, "-m", "biact_drake.cli", *command[1:]],
+        [sys.executable, "-m", "biact_drake.cli", *command[1:], "--time-cap", "3"],
         cwd=elsewhere,
         env=env,
         capture_output=True,

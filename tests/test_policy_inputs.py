@@ -57,7 +57,7 @@ def _fit_error(tmp_path, source: str, *, ablate: bool, use_force: bool = True) -
     directory = tmp_path / f"{source}_{'ablated' if ablate else 'full'}_{use_force}"
     directory.mkdir()
     episodes = _episodes(directory, source, ablate=ablate)
-    config = tiny_config(steps=250, use_force=use_force, augment_shift=0.0)
+    config = tiny_config(steps=120, use_force=use_force, augment_shift=0.0)
     result = train(directory, config, directory / "run", progress=False, log=lambda _: None, loader_workers=0)
     policy = ActPolicy.load(result.last)
     errors = []

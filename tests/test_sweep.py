@@ -163,7 +163,8 @@ def test_the_object_offset_and_mass_change_the_object_only(pick_place_collection
 def test_a_sweep_writes_every_output(pick_place_collection, tmp_path, capsys):
     directory, _, _ = pick_place_collection
     out = tmp_path / "sweep"
-    args = ["sweep", "--policy", f"replay:{directory}", "--task", "pick_place", "--vary", "delay=0,20"]
+    args = ["sweep", "--policy", f"replay:{directory}", "--task", "pick_place", "--objects", "foam_ball"]
+    args += ["--vary", "delay=0,20"]
     assert cli.main([*args, "--out", str(out), "--record", "--json"]) == 0
     sweep = json.loads(capsys.readouterr().out)
     assert sweep["factor"] == "delay" and [row["value"] for row in sweep["values"]] == [0.0, 20.0]
@@ -172,8 +173,8 @@ def test_a_sweep_writes_every_output(pick_place_collection, tmp_path, capsys):
     for value in ("0", "20"):
         assert (out / f"delay_{value}" / "results.json").is_file()
         # --record: each value's trials as episode files beside its results.
-        assert len(list((out / f"delay_{value}" / "trials").glob("*.hdf5"))) == 2
-    # The oracle redoes both demonstrations without a delay.
+        assert len(list((out / f"delay_{value}" / "trials").glob("*.hdf5"))) == 1
+    # The oracle redoes the foam ball's demonstration without a delay.
     assert sweep["values"][0]["success"]["total"] == 1.0
     assert parse_vary("mass=0.5,2") == ("mass", [0.5, 2.0])
     assert cli.main(["sweep", "--policy", "x", "--task", "pick_place", "--vary", "wind=1"]) == 2

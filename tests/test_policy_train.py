@@ -171,6 +171,26 @@ def test_training_is_deterministic_and_resumes_exactly(episodes, tmp_path):
         train(episodes, config, tmp_path / "nothing", resume=True, **quiet)
 
 
+def test_the_checkpoint_records_the_torch_threads_and_a_resume_on_another_count_says_so(episodes, tmp_path):
+    """Bit-for-bit resumption holds on one thread count; the record says what each stretch ran on."""
+    from biact_drake.policy.checkpoint import export_policy
+
+    config = tiny_config(steps=4, val_every=2)
+    notes = []
+    train(episodes, tiny_config(**{**config.to_dict(), "steps": 2}), tmp_path / "run", progress=False, log=notes.append)
+    assert load_checkpoint(tmp_path / "run" / "last.pt").training["threads"] == [[0, 1]]
+    assert "torch threads 1;" in notes[0]
+    torch.set_num_threads(2)  # the fixture puts it back to 1 for the next test, then to its own
+    notes.clear()
+    train(episodes, config, tmp_path / "run", resume=True, progress=False, log=notes.append)
+    checkpoint = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert checkpoint.training["threads"] == [[0, 1], [2, 2]]
+    (note,) = [line for line in notes if line.startswith("note:")]
+    assert "trained with torch threads 1 and continues with 2" in note and "--threads 1" in note
+    exported = load_checkpoint(export_policy(tmp_path / "run" / "last.pt", tmp_path / "shipped.pt"))
+    assert exported.training is None and exported.data["exported_from"]["torch_threads"] == [[0, 1], [2, 2]]
+
+
 def _parser():
     parser = argparse.ArgumentParser(prog="biact-drake")
     subparsers = parser.add_subparsers(dest="command")

@@ -123,10 +123,13 @@ def load_checkpoint(
 
 def export_policy(source: str | Path, destination: str | Path, *, note: str | None = None) -> Path:
     """Writes a checkpoint for shipping: weights, config, normalisation statistics, training data
-    and provenance (git revision, step, and ``note``), without the optimiser or training state."""
+    and provenance (git revision, step, the torch thread counts it trained on, and ``note``), without
+    the optimiser or training state."""
     checkpoint = load_checkpoint(source)
     data = dict(checkpoint.data or {})
     data["exported_from"] = {"file": Path(source).name, "step": checkpoint.step, "note": note or ""}
+    if checkpoint.training and "threads" in checkpoint.training:  # what it takes to train it again bit for bit
+        data["exported_from"]["torch_threads"] = checkpoint.training["threads"]
     shipped = dc.replace(checkpoint, optimizer=None, training=None, data=data)
     Path(destination).parent.mkdir(parents=True, exist_ok=True)
     return save_checkpoint(destination, shipped)

@@ -2,7 +2,11 @@
 
 A run is deterministic from ``config.seed``: every random draw (sample indices, augmentation, the
 CVAE's ε, dropout) comes from seeded generators whose states are checkpointed, so a resumed run
-continues exactly where an uninterrupted one would be.
+continues exactly where an uninterrupted one would be. Bit for bit, that holds on the same number
+of torch threads: another count splits the CPU kernels' sums differently, and the rounding then
+grows into another network (measured on the tiny test model: 1 against 2 threads differ by up to
+0.005 in a weight after 30 steps; the same count, in two processes, gives the same bits). The
+checkpoint therefore records the thread count of every stretch of the run (``training["threads"]``).
 """
 
 from __future__ import annotations
@@ -284,6 +288,7 @@ def train(
         val_indices = torch.randint(len(val_source), (config.val_batches, config.batch_size), generator=fixed).tolist()
         history = {"train_loss": [], "train_l1": [], "train_kl": [], "val_step": [], "val_loss": []}
         step, best = 0, math.inf
+        threads = [[0, torch.get_num_threads()]]  # [first step, torch threads] of each stretch of the run
         if previous is not None:
             model.load_state_dict(previous.model)
             optimizer.load_state_dict(previous.optimizer)
@@ -293,11 +298,20 @@ def train(
                 torch.cuda.set_rng_state(state["cuda_rng"], device)
             history = {key: list(value) for key, value in state["history"].items()}
             step, best = previous.step, state["best_val_loss"]
+            threads = [list(stretch) for stretch in state.get("threads", [])]  # none: a run from before the record
+            if threads and threads[-1][1] != torch.get_num_threads():
+                log(
+                    f"note: this run trained with torch threads {threads[-1][1]} and continues with "
+                    f"{torch.get_num_threads()}; from step {step} it will not be bit for bit what the same run "
+                    f"with {threads[-1][1]} would give (train --threads {threads[-1][1]} for that)"
+                )
+            if not threads or threads[-1][1] != torch.get_num_threads():
+                threads.append([step, torch.get_num_threads()])
         split = {"train_episodes": [p.name for p in train_paths], "val_episodes": [p.name for p in val_paths]}
         log(
             f"training {config.variant} ACT on {len(train_paths)} episodes ({len(train_set)} samples), "
             f"validating on {len(val_paths)}; {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters; "
-            f"{device}; steps {step} -> {config.steps}"
+            f"{device}, torch threads {torch.get_num_threads()}; steps {step} -> {config.steps}"
         )
 
         def checkpoint() -> Checkpoint:
@@ -307,6 +321,7 @@ def train(
                 "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
                 "history": history,
                 "best_val_loss": best,
+                "threads": threads,
             }
             return Checkpoint(
                 config=config,

@@ -288,7 +288,8 @@ def train(
         val_indices = torch.randint(len(val_source), (config.val_batches, config.batch_size), generator=fixed).tolist()
         history = {"train_loss": [], "train_l1": [], "train_kl": [], "val_step": [], "val_loss": []}
         step, best = 0, math.inf
-        threads = [[0, torch.get_num_threads()]]  # [first step, torch threads] of each stretch of the run
+        threads_now = torch.get_num_threads()
+        threads = [[0, threads_now]]  # [first step, torch threads] of each stretch of the run
         if previous is not None:
             model.load_state_dict(previous.model)
             optimizer.load_state_dict(previous.optimizer)
@@ -299,19 +300,20 @@ def train(
             history = {key: list(value) for key, value in state["history"].items()}
             step, best = previous.step, state["best_val_loss"]
             threads = [list(stretch) for stretch in state.get("threads", [])]  # none: a run from before the record
-            if threads and threads[-1][1] != torch.get_num_threads():
-                log(
-                    f"note: this run trained with torch threads {threads[-1][1]} and continues with "
-                    f"{torch.get_num_threads()}; from step {step} it will not be bit for bit what the same run "
-                    f"with {threads[-1][1]} would give (train --threads {threads[-1][1]} for that)"
-                )
-            if not threads or threads[-1][1] != torch.get_num_threads():
-                threads.append([step, torch.get_num_threads()])
+            if not threads or threads[-1][1] != threads_now:
+                if threads:
+                    before = threads[-1][1]
+                    log(
+                        f"note: this run trained with torch threads {before} and continues with {threads_now}; "
+                        f"from step {step} it will not be bit for bit what the same run with {before} would give "
+                        f"(train --threads {before} for that)"
+                    )
+                threads.append([step, threads_now])
         split = {"train_episodes": [p.name for p in train_paths], "val_episodes": [p.name for p in val_paths]}
         log(
             f"training {config.variant} ACT on {len(train_paths)} episodes ({len(train_set)} samples), "
             f"validating on {len(val_paths)}; {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters; "
-            f"{device}, torch threads {torch.get_num_threads()}; steps {step} -> {config.steps}"
+            f"{device}, torch threads {threads_now}; steps {step} -> {config.steps}"
         )
 
         def checkpoint() -> Checkpoint:

@@ -1082,15 +1082,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_policy_commands(subparsers, bench_sub) -> None:
-    from biact_drake.policy.cli import add_bench_policy_parser, add_export_parser, add_train_parser  # no torch
+    from biact_drake.policy.cli import (  # no torch
+        add_bench_policy_parser,
+        add_export_parser,
+        add_train_parser,
+        add_validate_parser,
+    )
 
     add_train_parser(subparsers)
+    add_validate_parser(subparsers)
     add_export_parser(subparsers)
     add_bench_policy_parser(bench_sub)
 
 
 # Numeric flags checked before any command runs: one line naming the flag, never a traceback.
-POSITIVE_FLAGS = ("duration", "trials", "drawer_trials", "episodes", "collect_episodes", "steps", "time_cap", "depth")
+POSITIVE_FLAGS = (
+    "duration",
+    "trials",
+    "drawer_trials",
+    "episodes",
+    "collect_episodes",
+    "steps",
+    "time_cap",
+    "depth",
+    "stride",
+)
 NONNEGATIVE_FLAGS = (
     "seed",
     "workers",

@@ -24,7 +24,8 @@ from pathlib import Path
 
 from biact_drake.errors import UserError
 from biact_drake.evaluate import EvalSetup, TrialJob, run_evaluation, run_meta, summarize_trials, write_results
-from biact_drake.policy.train import BEST, SNAPSHOTS
+from biact_drake.policy.checkpoint import CheckpointError
+from biact_drake.policy.train import BEST, run_checkpoints
 
 # The evaluation seed set selection draws from by default: not eval's default 0, which reports.
 SELECTION_SEED = 1
@@ -37,18 +38,10 @@ class SelectionError(UserError, ValueError):
 def candidate_checkpoints(sources: Sequence[str | Path]) -> list[Path]:
     """The checkpoint files ``sources`` stand for, in order: a file is itself; a run directory is
     its snapshots (by step) and then its best-validation checkpoint, whichever exist."""
-    found: list[Path] = []
-    for source in map(Path, sources):
-        if source.is_dir():
-            files = sorted((source / SNAPSHOTS).glob("step_*.pt")) + [p for p in [source / BEST] if p.is_file()]
-            if not files:
-                raise SelectionError(f"{source} holds no checkpoints (no {SNAPSHOTS}/step_*.pt, no {BEST})")
-            found += files
-        elif source.is_file():
-            found.append(source)
-        else:
-            raise FileNotFoundError(f"no checkpoint or run directory at {source}")
-    return found
+    try:
+        return run_checkpoints(sources, last=False)
+    except CheckpointError as error:
+        raise SelectionError(str(error)) from None
 
 
 def candidate_name(path: Path) -> str:

@@ -91,6 +91,7 @@ def test_diagram_draws_both_stations(tmp_path):
         (["run", "--policy", "x.pt", "--object-color", "0.5,0.5,2"], "--object-color"),
         (["eval", "--policy", "x.pt", "--task", "pick_place", "--threads", "0"], "--threads"),
         (["train", "--data", ".", "--out", "x", "--threads", "0"], "--threads"),
+        (["validate", "x.pt", "--data", ".", "--stride", "0"], "--stride"),
     ],
 )
 def test_a_bad_value_is_one_line_naming_the_flag(args, flag):

@@ -78,6 +78,9 @@ def test_a_config_based_on_another_states_only_what_differs(tmp_path):
         (dict(kl_weight=float("nan")), "kl_weight"),
         (dict(force_loss_weight=0.0), "force_loss_weight"),
         (dict(force_loss_weight=-1.0), "force_loss_weight"),
+        (dict(val_stride=-1), "val_stride"),
+        (dict(val_stride=2.5), "val_stride"),
+        (dict(val_latent="zero"), "val_latent"),
     ],
 )
 def test_invalid_values_are_rejected(fields, message):

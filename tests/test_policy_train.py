@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from policy_support import EPISODE_LENGTH, make_episodes, tiny_config
+from policy_support import EPISODE_LENGTH, IMAGE_SIZE, make_episodes, tiny_config
 
-from biact_drake.episodes import read_episode
+from biact_drake.episodes import read_episode, write_synthetic_episodes
 from biact_drake.policy import cli
 from biact_drake.policy.checkpoint import CheckpointError, load_checkpoint
 from biact_drake.policy.inference import ActPolicy
-from biact_drake.policy.train import train
+from biact_drake.policy.train import run_checkpoints, train, validate_checkpoints
 
 # The overfit check: on the episodes it was trained on, the predicted chunk (z = 0) is within this
 # mean absolute error of the recorded leader actions, in units of each dimension's std.
@@ -171,6 +171,66 @@ def test_training_is_deterministic_and_resumes_exactly(episodes, tmp_path):
         train(episodes, config, tmp_path / "nothing", resume=True, **quiet)
 
 
+def test_validating_on_every_nth_sample_changes_no_weight_and_validate_rescores_the_snapshots(episodes, tmp_path):
+    """Validation draws nothing from the training's random streams: the same run validated on
+    fixed batches or on every sample with z = 0 trains the same weights. `validate` after the
+    fact gives, for each snapshot, what training's own validation of that kind gave."""
+    quiet = dict(progress=False, log=lambda _: None)
+    batches = tiny_config(steps=6, val_every=3, val_fraction=0.34, dropout=0.1, augment_shift=0.1)
+    every = tiny_config(**{**batches.to_dict(), "val_stride": 1, "val_latent": "prior"})
+    a = train(episodes, batches, tmp_path / "a", **quiet)
+    b = train(episodes, every, tmp_path / "b", snapshot_every=3, **quiet)
+    assert a.train_loss == b.train_loss
+    _assert_same_weights(a.last, b.last)
+    assert [s for s, _ in a.val_loss] == [s for s, _ in b.val_loss] == [3, 6]
+    assert all(va != vb for (_, va), (_, vb) in zip(a.val_loss, b.val_loss, strict=True))
+
+    files = run_checkpoints([tmp_path / "b"])
+    assert [f.name for f in files] == ["step_000003.pt", "step_000006.pt", "best.pt", "last.pt"]
+    rows = validate_checkpoints(files, episodes, stride=1, latent="prior", device="cpu")
+    held_out = load_checkpoint(b.last).training["val_episodes"]
+    assert len(held_out) == 1 and all(row["samples"] == EPISODE_LENGTH for row in rows)
+    for row, (step, recorded) in zip(rows[:2], b.val_loss, strict=True):
+        assert row["step"] == step and row["recorded_loss"] == recorded
+        assert row["loss"] == pytest.approx(recorded, rel=1e-6)
+    # Every other sample, and the posterior as ACT validates: other figures, from the same split.
+    (half,) = validate_checkpoints(files[1:2], episodes, stride=2, latent="posterior", device="cpu")
+    assert half["samples"] == EPISODE_LENGTH // 2 and half["loss"] != rows[1]["loss"]
+
+    # A snapshot away from its run has no split to validate on; another collection under the
+    # held-out episode's name is not scored as if held out.
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    (alone / "step_000006.pt").write_bytes(files[1].read_bytes())
+    with pytest.raises(CheckpointError, match="records no episode split"):
+        validate_checkpoints([alone / "step_000006.pt"], episodes)
+    other = tmp_path / "other"
+    write_synthetic_episodes(other, 3, length=EPISODE_LENGTH, image_size=IMAGE_SIZE, seed=7)
+    with pytest.raises(CheckpointError, match="another collection"):
+        validate_checkpoints(files[:1], other)
+    with pytest.raises(CheckpointError, match="holds no checkpoints"):
+        run_checkpoints([other])
+
+
+def test_cli_validate(episodes, overfit_run, tmp_path, capsys):
+    quiet = dict(progress=False, log=lambda _: None)
+    run = train(episodes, tiny_config(steps=4, val_every=2, val_fraction=0.34), tmp_path / "run", **quiet)
+    args = _parser().parse_args(["validate", str(run.out_dir), "--data", str(episodes), "--stride", "3", "--json"])
+    capsys.readouterr()  # what training printed
+    assert args.func(args) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert [row["step"] for row in shown["rows"]] == [load_checkpoint(run.best).step, 4]  # best.pt, last.pt
+    assert all(row["samples"] == EPISODE_LENGTH // 3 for row in shown["rows"])
+    assert shown["lowest"] == min(shown["rows"], key=lambda row: row["loss"])["checkpoint"]
+    args = _parser().parse_args(["validate", str(run.last), "--data", str(episodes)])
+    assert args.func(args) == 0
+    assert "<- lowest" in capsys.readouterr().out
+    # A run that held nothing out (val_fraction 0) has nothing to validate on.
+    args = _parser().parse_args(["validate", str(overfit_run.last), "--data", str(episodes)])
+    with pytest.raises(CheckpointError, match="held out no episodes"):
+        args.func(args)
+
+
 def test_the_checkpoint_records_the_torch_threads_and_a_resume_on_another_count_says_so(episodes, tmp_path):
     """Bit-for-bit resumption holds on one thread count; the record says what each stretch ran on."""
     from biact_drake.policy.checkpoint import export_policy
@@ -195,6 +255,7 @@ def _parser():
     parser = argparse.ArgumentParser(prog="biact-drake")
     subparsers = parser.add_subparsers(dest="command")
     cli.add_train_parser(subparsers)
+    cli.add_validate_parser(subparsers)
     bench = subparsers.add_parser("bench")
     cli.add_bench_policy_parser(bench.add_subparsers(dest="bench"))
     return parser

@@ -260,10 +260,16 @@ def chunk_loss(
     return loss, {"loss": loss.item(), "l1": l1.item(), "kl": kl.item()}
 
 
-def batch_loss(model: ACT, batch: dict[str, torch.Tensor], config: PolicyConfig) -> tuple[torch.Tensor, dict]:
+def batch_loss(
+    model: ACT, batch: dict[str, torch.Tensor], config: PolicyConfig, *, prior: bool = False
+) -> tuple[torch.Tensor, dict]:
     """The training objective of one collated batch (training and validation alike): the chunk
-    loss, plus ``done_loss_weight`` · the done head's binary cross-entropy where there is one."""
-    predicted, mu, logvar, done = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
+    loss, plus ``done_loss_weight`` · the done head's binary cross-entropy where there is one.
+    ``prior``: z = 0, as at run time, instead of the posterior given the true chunk (so no KL term)."""
+    if prior:
+        predicted, mu, logvar, done = model(batch["state"], batch["images"])
+    else:
+        predicted, mu, logvar, done = model(batch["state"], batch["images"], batch["actions"], batch["is_pad"])
     loss, parts = chunk_loss(
         predicted, batch["actions"], batch["is_pad"], mu, logvar, config.kl_weight, action_loss_weights(config)
     )

@@ -1,12 +1,14 @@
-"""Command-line entry points of the policy: ``biact-drake train`` and ``biact-drake bench policy``.
+"""Command-line entry points of the policy: ``biact-drake train``, ``validate``, ``export-policy`` and
+``bench policy``.
 
 ``biact_drake.cli.main`` wires them in::
 
     add_train_parser(subparsers)            # subparsers = parser.add_subparsers(dest="command")
+    add_validate_parser(subparsers)
     add_bench_policy_parser(bench_sub)      # bench_sub = bench_parser.add_subparsers(dest="bench")
     args = parser.parse_args(); args.func(args)
 
-Both functions return a process exit code.
+Each ``run_*`` function returns a process exit code.
 """
 
 from __future__ import annotations
@@ -82,6 +84,58 @@ def run_train(args: argparse.Namespace) -> int:
     )
     print(f"trained to step {result.step}; best validation loss {result.best_val_loss:.4f}")
     print(f"checkpoints: {result.last} {result.best}; loss curve: {result.out_dir / 'loss.png'}")
+    return 0
+
+
+def add_validate_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "validate",
+        help="score a run's checkpoints by validation loss on every N-th held-out sample",
+        description="Validation loss of each checkpoint over every N-th sample of its run's held-out episodes: "
+        "more samples than training's own validation (val_batches fixed batches), and with z = 0 as the policy "
+        "runs (--latent prior). Checkpoints, or run directories (RUN/snapshots/step_*.pt, RUN/best.pt, RUN/last.pt).",
+    )
+    parser.add_argument("candidates", nargs="+", help="checkpoints, or run directories")
+    parser.add_argument("--data", required=True, help="the run's episode directory (*.hdf5)")
+    parser.add_argument("--stride", type=int, default=5, help="every N-th held-out sample (default: 5; 1: all)")
+    parser.add_argument(
+        "--latent",
+        choices=("prior", "posterior"),
+        default="prior",
+        help="prior: z = 0, the L1 (as the policy runs; default); posterior: the training objective, as ACT validates",
+    )
+    parser.add_argument("--device", default="auto", help="auto (CUDA if available) | cpu | cuda | cuda:N")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object and nothing else on stdout")
+    parser.set_defaults(func=run_validate)
+    return parser
+
+
+def run_validate(args: argparse.Namespace) -> int:
+    from biact_drake.cli import _threads
+
+    threads = _threads(args)
+    import torch
+
+    from biact_drake.policy.train import run_checkpoints, validate_checkpoints
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    rows = validate_checkpoints(
+        run_checkpoints(args.candidates), args.data, stride=args.stride, latent=args.latent, device=args.device
+    )
+    lowest = min(rows, key=lambda row: row["loss"])
+    if args.json:
+        json.dump(
+            {"stride": args.stride, "latent": args.latent, "lowest": lowest["checkpoint"], "rows": rows}, sys.stdout
+        )
+        sys.stdout.write("\n")
+        return 0
+    print(f"validation loss over every {args.stride}th held-out sample, z {args.latent}:")
+    for row in rows:
+        recorded = "" if row["recorded_loss"] is None else f"  (training's validation {row['recorded_loss']:.4f})"
+        mark = "  <- lowest" if row is lowest else ""
+        print(f"  {row['checkpoint']}  step {row['step']:>6}  {row['loss']:.4f} on {row['samples']}{recorded}{mark}")
     return 0
 
 

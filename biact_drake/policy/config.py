@@ -18,6 +18,7 @@ SHIPPED_CONFIGS = ("paper", "cpu")
 _CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 BACKBONE_NORMS = ("group", "frozen_batchnorm")
 LR_SCHEDULES = ("constant", "cosine")
+VAL_LATENTS = ("posterior", "prior")
 
 
 class PolicyConfigError(UserError, ValueError):
@@ -118,9 +119,17 @@ class PolicyConfig:
     seed: int = 0
     # Fraction of episodes held out for validation (at least one when there are two or more).
     val_fraction: float = 0.1
-    # Validate and write checkpoints every val_every steps, over val_batches fixed batches.
+    # Validate and write checkpoints every val_every steps (best.pt: the lowest validation loss).
     val_every: int = 500
+    # Which held-out samples: val_stride 0 draws val_batches fixed random batches (cheap, but 32
+    # samples of 100 Hz episodes are a noisy estimate: on one run here 0.150 against 0.178 over
+    # every 5th sample); N >= 1 takes every N-th held-out sample in order (val_batches unused).
     val_batches: int = 4
+    val_stride: int = 0
+    # "posterior": z is the CVAE posterior's mean given the true chunk, and the loss is the
+    # training objective (L1 + kl_weight·KL), as ACT validates. "prior": z = 0, as the policy
+    # runs, and the loss is the L1 alone (plus the done head's term, where there is one).
+    val_latent: str = "posterior"
 
     def __post_init__(self):
         self.validate()
@@ -215,6 +224,10 @@ class PolicyConfig:
             raise PolicyConfigError(f"policy.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         number("lr_min_ratio", 0.0, 1.0)
         number("val_fraction", 0.0, 0.9)
+        if not isinstance(self.val_stride, int) or isinstance(self.val_stride, bool) or self.val_stride < 0:
+            raise PolicyConfigError(f"policy.val_stride must be an integer >= 0, got {self.val_stride!r}")
+        if self.val_latent not in VAL_LATENTS:
+            raise PolicyConfigError(f"policy.val_latent must be one of {VAL_LATENTS}, got {self.val_latent!r}")
 
     def to_dict(self) -> dict:
         return dc.asdict(self)

@@ -13,6 +13,10 @@ def test_shipped_configs():
     cpu = load_policy_config("cpu")
     assert cpu.hidden_dim == 256 and cpu.image_height * cpu.image_width < paper.image_height * paper.image_width
     assert cpu.backbone_width < paper.backbone_width
+    # Both choose best.pt on every 5th held-out sample with z = 0; a bare config keeps ACT's rule.
+    for shipped in (paper, cpu):
+        assert (shipped.val_stride, shipped.val_latent) == (5, "prior")
+    assert (PolicyConfig().val_stride, PolicyConfig().val_latent) == (0, "posterior")
 
 
 def test_variant_is_chosen_by_config():

@@ -30,4 +30,8 @@ steps: 20000
 seed: 0
 val_fraction: 0.1
 val_every: 1000
-val_batches: 8
+# Validate on every 5th held-out sample with z = 0, as the policy runs (not on a few random
+# batches with the posterior, ACT's way): the checkpoint it picks is best.pt. docs/results.md
+# ("Choosing the checkpoint on every fifth held-out sample") measures the two rules.
+val_stride: 5
+val_latent: prior

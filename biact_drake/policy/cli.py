@@ -91,9 +91,10 @@ def add_validate_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "validate",
         help="score a run's checkpoints by validation loss on every N-th held-out sample",
-        description="Validation loss of each checkpoint over every N-th sample of its run's held-out episodes: "
-        "more samples than training's own validation (val_batches fixed batches), and with z = 0 as the policy "
-        "runs (--latent prior). Checkpoints, or run directories (RUN/snapshots/step_*.pt, RUN/best.pt, RUN/last.pt).",
+        description="Validation loss of each checkpoint over every N-th sample of its run's held-out episodes, "
+        "after the fact: to compare a finished run's snapshots, or to score a run by a rule it did not validate "
+        "with (val_batches fixed batches, or the posterior). Checkpoints, or run directories "
+        "(RUN/snapshots/step_*.pt, RUN/best.pt, RUN/last.pt).",
     )
     parser.add_argument("candidates", nargs="+", help="checkpoints, or run directories")
     parser.add_argument("--data", required=True, help="the run's episode directory (*.hdf5)")

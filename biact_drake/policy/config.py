@@ -130,6 +130,8 @@ class PolicyConfig:
     # training objective (L1 + kl_weight·KL), as ACT validates. "prior": z = 0, as the policy
     # runs, and the loss is the L1 alone (plus the done head's term, where there is one).
     val_latent: str = "posterior"
+    # (The defaults here are the first rule, so that a checkpoint written before these fields
+    # existed reads as what it trained with; the shipped configs set val_stride 5, val_latent prior.)
 
     def __post_init__(self):
         self.validate()

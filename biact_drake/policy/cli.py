@@ -17,7 +17,7 @@ import argparse
 import json
 import sys
 
-from biact_drake.policy.config import SHIPPED_CONFIGS, load_policy_config
+from biact_drake.policy.config import SHIPPED_CONFIGS, VAL_LATENTS, load_policy_config
 
 
 def add_train_parser(subparsers) -> argparse.ArgumentParser:
@@ -61,16 +61,21 @@ def add_train_parser(subparsers) -> argparse.ArgumentParser:
     return parser
 
 
-def run_train(args: argparse.Namespace) -> int:
-    from biact_drake.cli import _threads  # the check eval, sweep and select apply to the same flag
+def _use_threads(args: argparse.Namespace) -> None:
+    """Checks ``--threads`` (as eval, sweep and select do) and gives torch that many, if given."""
+    from biact_drake.cli import _threads
 
     threads = _threads(args)
     import torch  # imported only when a policy command runs
 
-    from biact_drake.policy.train import train
-
     if threads is not None:
         torch.set_num_threads(threads)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    _use_threads(args)
+    from biact_drake.policy.train import train
+
     config = None if args.resume and args.config is None else load_policy_config(args.config or "cpu")
     result = train(
         args.data,
@@ -101,7 +106,7 @@ def add_validate_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--stride", type=int, default=5, help="every N-th held-out sample (default: 5; 1: all)")
     parser.add_argument(
         "--latent",
-        choices=("prior", "posterior"),
+        choices=VAL_LATENTS,
         default="prior",
         help="prior: z = 0, the L1 (as the policy runs; default); posterior: the training objective, as ACT validates",
     )
@@ -113,15 +118,9 @@ def add_validate_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run_validate(args: argparse.Namespace) -> int:
-    from biact_drake.cli import _threads
-
-    threads = _threads(args)
-    import torch
-
+    _use_threads(args)
     from biact_drake.policy.train import run_checkpoints, validate_checkpoints
 
-    if threads is not None:
-        torch.set_num_threads(threads)
     rows = validate_checkpoints(
         run_checkpoints(args.candidates), args.data, stride=args.stride, latent=args.latent, device=args.device
     )

@@ -162,21 +162,26 @@ def run_checkpoints(sources: Sequence[str | Path], *, last: bool = True) -> list
     return found
 
 
-def run_training_state(path: Path, checkpoint: Checkpoint) -> Checkpoint:
+def run_training_state(path: Path, checkpoint: Checkpoint, loaded: dict[Path, Checkpoint] | None = None) -> Checkpoint:
     """The checkpoint that holds the training state (episode split, history) of ``checkpoint``'s
     run: itself, or for a snapshot (no training state) its run's ``last.pt``
-    (``RUN/snapshots/step_N.pt`` -> ``RUN/last.pt``)."""
+    (``RUN/snapshots/step_N.pt`` -> ``RUN/last.pt``). ``loaded`` keeps each ``last.pt`` read, so
+    that a run's many snapshots read it once."""
     if checkpoint.training is not None:
         return checkpoint
-    run = path.parent.parent if path.parent.name == SNAPSHOTS else path.parent
-    if not (run / LAST).is_file():
+    last = (path.parent.parent if path.parent.name == SNAPSHOTS else path.parent) / LAST
+    if loaded is not None and last in loaded:
+        return loaded[last]
+    if not last.is_file():
         raise CheckpointError(
-            f"{path} records no episode split (a snapshot or an export) and {run / LAST} does not exist: "
+            f"{path} records no episode split (a snapshot or an export) and {last} does not exist: "
             "validate a run's checkpoints (RUN, RUN/best.pt, RUN/snapshots/step_*.pt)"
         )
-    state = load_checkpoint(run / LAST)
+    state = load_checkpoint(last)
     if state.training is None:
-        raise CheckpointError(f"{run / LAST} carries no training state (an exported policy?)")
+        raise CheckpointError(f"{last} carries no training state (an exported policy?)")
+    if loaded is not None:
+        loaded[last] = state
     return state
 
 
@@ -219,10 +224,11 @@ def validate_checkpoints(
     data_dir = Path(data_dir)
     device = pick_device(device)
     rows = []
+    loaded: dict[Path, Checkpoint] = {}
     for path in map(Path, paths):
         ckpt = load_checkpoint(path)
         config = dc.replace(ckpt.config, val_stride=stride, val_latent=latent)  # validates both
-        run_state = run_training_state(path, ckpt)
+        run_state = run_training_state(path, ckpt, loaded)
         dataset = EpisodeDataset(held_out_episodes(run_state, data_dir), config, ckpt.stats)
         model = ACT(config, load_backbone_weights=False).to(device)
         model.load_state_dict(ckpt.model)

@@ -221,10 +221,20 @@ def test_cli_validate(episodes, overfit_run, tmp_path, capsys):
     shown = json.loads(capsys.readouterr().out)
     assert [row["step"] for row in shown["rows"]] == [load_checkpoint(run.best).step, 4]  # best.pt, last.pt
     assert all(row["samples"] == EPISODE_LENGTH // 3 for row in shown["rows"])
-    assert shown["lowest"] == min(shown["rows"], key=lambda row: row["loss"])["checkpoint"]
+    assert shown["lowest"] == {str(run.out_dir): min(shown["rows"], key=lambda row: row["loss"])["checkpoint"]}
     args = _parser().parse_args(["validate", str(run.last), "--data", str(episodes)])
     assert args.func(args) == 0
     assert "<- lowest" in capsys.readouterr().out
+    # Two runs: each has its lowest, since their held-out episodes differ.
+    other = train(episodes, tiny_config(steps=2, val_every=2, val_fraction=0.34, seed=3), tmp_path / "other", **quiet)
+    args = _parser().parse_args(["validate", str(run.out_dir), str(other.last), "--data", str(episodes), "--json"])
+    capsys.readouterr()
+    assert args.func(args) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["lowest"] == {
+        str(run.out_dir): min(shown["rows"][:2], key=lambda row: row["loss"])["checkpoint"],
+        str(other.out_dir): str(other.last),
+    }
     # A run that held nothing out (val_fraction 0) has nothing to validate on.
     args = _parser().parse_args(["validate", str(overfit_run.last), "--data", str(episodes)])
     with pytest.raises(CheckpointError, match="held out no episodes"):

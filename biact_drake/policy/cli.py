@@ -124,17 +124,20 @@ def run_validate(args: argparse.Namespace) -> int:
     rows = validate_checkpoints(
         run_checkpoints(args.candidates), args.data, stride=args.stride, latent=args.latent, device=args.device
     )
-    lowest = min(rows, key=lambda row: row["loss"])
+    # The lowest of each run: runs hold out different episodes, so their losses do not compare.
+    lowest: dict[str, dict] = {}
+    for row in rows:
+        if row["run"] not in lowest or row["loss"] < lowest[row["run"]]["loss"]:
+            lowest[row["run"]] = row
     if args.json:
-        json.dump(
-            {"stride": args.stride, "latent": args.latent, "lowest": lowest["checkpoint"], "rows": rows}, sys.stdout
-        )
+        chosen = {run: row["checkpoint"] for run, row in lowest.items()}
+        json.dump({"stride": args.stride, "latent": args.latent, "lowest": chosen, "rows": rows}, sys.stdout)
         sys.stdout.write("\n")
         return 0
     print(f"validation loss over every {args.stride}th held-out sample, z {args.latent}:")
     for row in rows:
         recorded = "" if row["recorded_loss"] is None else f"  (training's validation {row['recorded_loss']:.4f})"
-        mark = "  <- lowest" if row is lowest else ""
+        mark = ("  <- lowest" + (f" of {row['run']}" if len(lowest) > 1 else "")) if row is lowest[row["run"]] else ""
         print(f"  {row['checkpoint']}  step {row['step']:>6}  {row['loss']:.4f} on {row['samples']}{recorded}{mark}")
     return 0
 

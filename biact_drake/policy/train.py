@@ -219,8 +219,10 @@ def validate_checkpoints(
     episodes, with ``latent`` "prior" (z = 0, as the policy runs) or "posterior" (as ACT
     validates): the validation of ``val_stride`` / ``val_latent``, after the fact, so that the
     snapshots of a finished run can be compared on more samples than its training validated on.
-    Returns one row per checkpoint: checkpoint, step, loss, samples, and recorded_loss (what
-    training's own validation gave at that step; None where it recorded none)."""
+    Returns one row per checkpoint: checkpoint, run (the run directory whose split it was scored
+    on: runs hold out different episodes, so only one run's rows compare), step, loss, samples,
+    and recorded_loss (what training's own validation gave at that step; None where it recorded
+    none)."""
     data_dir = Path(data_dir)
     device = pick_device(device)
     rows = []
@@ -242,6 +244,7 @@ def validate_checkpoints(
         rows.append(
             {
                 "checkpoint": str(path),
+                "run": str(path.parent.parent if path.parent.name == SNAPSHOTS else path.parent),
                 "step": ckpt.step,
                 "loss": loss,
                 "samples": sum(map(len, indices)),

@@ -162,6 +162,12 @@ def run_checkpoints(sources: Sequence[str | Path], *, last: bool = True) -> list
     return found
 
 
+def run_directory(path: Path) -> Path:
+    """The run directory a checkpoint file belongs to: ``RUN`` for ``RUN/best.pt``, ``RUN/last.pt``
+    and ``RUN/snapshots/step_N.pt``."""
+    return path.parent.parent if path.parent.name == SNAPSHOTS else path.parent
+
+
 def run_training_state(path: Path, checkpoint: Checkpoint, loaded: dict[Path, Checkpoint] | None = None) -> Checkpoint:
     """The checkpoint that holds the training state (episode split, history) of ``checkpoint``'s
     run: itself, or for a snapshot (no training state) its run's ``last.pt``
@@ -169,7 +175,7 @@ def run_training_state(path: Path, checkpoint: Checkpoint, loaded: dict[Path, Ch
     that a run's many snapshots read it once."""
     if checkpoint.training is not None:
         return checkpoint
-    last = (path.parent.parent if path.parent.name == SNAPSHOTS else path.parent) / LAST
+    last = run_directory(path) / LAST
     if loaded is not None and last in loaded:
         return loaded[last]
     if not last.is_file():
@@ -244,7 +250,7 @@ def validate_checkpoints(
         rows.append(
             {
                 "checkpoint": str(path),
-                "run": str(path.parent.parent if path.parent.name == SNAPSHOTS else path.parent),
+                "run": str(run_directory(path)),
                 "step": ckpt.step,
                 "loss": loss,
                 "samples": sum(map(len, indices)),

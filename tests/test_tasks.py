@@ -8,9 +8,10 @@ from pydrake.systems.framework import DiagramBuilder
 
 from biact_drake.station.config import StationConfig
 from biact_drake.station.plant import FOLLOWER, AddStationPlant
+from biact_drake.tasks import grip_by_feel
 from biact_drake.tasks.demonstration import run_scripted_demonstration
 from biact_drake.tasks.kinematics import PAD_CENTRE, arm_ik, gripper_angle_for_gap
-from biact_drake.tasks.objects import OBJECTS, TRAINED_OBJECTS
+from biact_drake.tasks.objects import OBJECTS, PAPER_OBJECTS, TRAINED_OBJECTS
 from biact_drake.tasks.pick_place import CIRCLE_XY, DURATION_RANGE, STAND_XY, judge_pick_place
 
 
@@ -37,14 +38,17 @@ def test_ik_matches_the_models_forward_kinematics():
 
 
 def test_the_nine_objects_are_the_papers():
-    assert len(OBJECTS) == 9 and set(TRAINED_OBJECTS) == {"foam_ball", "softball"}
-    assert {name for name, spec in OBJECTS.items() if spec.liquid_fraction > 0} == {"eye_cream_jar", "glue_jar"}
+    # OBJECTS holds the nine and what a task registers (grip_by_feel's balls).
+    assert len(PAPER_OBJECTS) == 9 and set(TRAINED_OBJECTS) == {"foam_ball", "softball"}
+    assert set(OBJECTS) == {*PAPER_OBJECTS, *grip_by_feel.MEMBERS}
+    liquid = {name for name in PAPER_OBJECTS if OBJECTS[name].liquid_fraction > 0}
+    assert liquid == {"eye_cream_jar", "glue_jar"}
     softball, table_tennis = OBJECTS["softball"], OBJECTS["table_tennis_ball"]
     assert (softball.diameter, softball.mass) == (0.066, 0.030)
     assert softball.stiffness < OBJECTS["foam_ball"].stiffness < table_tennis.stiffness
 
 
-@pytest.mark.parametrize("name", list(OBJECTS))
+@pytest.mark.parametrize("name", PAPER_OBJECTS)
 def test_the_scripted_operator_picks_and_places_every_object(name):
     demo = run_scripted_demonstration("pick_place", name, seed=1)
     assert demo.stages == {"pick": True, "move": True, "place": True}, demo.stages

@@ -234,7 +234,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         seeds = tuple(int(s) for s in csv_list(args.seeds))
     except ValueError:
         raise UserError(f"--seeds must be comma-separated integers, got {args.seeds!r}") from None
-    trials = {"pick_place": args.trials, "drawer": args.drawer_trials}
+    trials = {"pick_place": args.trials, "drawer": args.drawer_trials, "grip_by_feel": args.trials}
     objects = {"pick_place": csv_list(args.objects)} if args.objects else None
     plan = ReproducePlan(
         out=args.out,
@@ -377,7 +377,7 @@ def add_parsers(subparsers) -> None:
     repro.add_argument(
         "--out", type=Path, required=True, help="directory for everything (keep it outside the checkout)"
     )
-    repro.add_argument("--task", choices=("pick_place", "drawer", "all"), default="all")
+    repro.add_argument("--task", choices=(*TASKS, "all"), default="all")
     repro.add_argument("--variants", default="bi_act,no_force", help="pick-and-place variants (default: both)")
     repro.add_argument("--drawer-variants", default="bi_act", help="drawer variants (default: bi_act, as the paper)")
     repro.add_argument("--seeds", default="0,1", help="training seeds per pick-and-place variant (default: 0,1)")
@@ -385,7 +385,9 @@ def add_parsers(subparsers) -> None:
     repro.add_argument("--episodes", type=int, default=50, help="demonstrations per task (default: 50)")
     add_grasp_opening(repro)
     add_object_colors(repro)
-    repro.add_argument("--trials", type=int, default=10, help="pick-and-place trials per object (default: 10)")
+    repro.add_argument(
+        "--trials", type=int, default=10, help="pick-and-place (and grip_by_feel) trials per object (default: 10)"
+    )
     repro.add_argument("--drawer-trials", type=int, default=5, help="drawer trials (default: 5)")
     repro.add_argument("--objects", default=None, help="pick-and-place objects evaluated (default: all nine)")
     repro.add_argument("--steps", type=int, default=None, help="training steps (default: the config's)")

@@ -115,6 +115,8 @@ def task_text(task: str, object_name: str) -> str:
         return f"pick the {object_name.replace('_', ' ')} and place it in the circle"
     if task == "drawer":
         return f"open the drawer, put the {object_name.replace('_', ' ')} in it and close it"
+    if task == "grip_by_feel":  # the same words for every ball: the name would tell its core
+        return "pick the ball and place it in the circle without crushing it"
     if object_name in ("", NO_OBJECT):
         return task.replace("_", " ")
     return f"{task.replace('_', ' ')} with the {object_name.replace('_', ' ')}"

@@ -16,8 +16,8 @@ place, and a test fails where a committed table differs from what its files give
 Kinds: ``paper`` (total success per object, one column per file, the paper's Bi-ACT and w/o-force
 columns beside them), ``stages`` (one file's success per object and stage), ``seeds`` (groups of
 files joined by commas, a variant's training seeds each: their values and mean per object),
-``bench``, ``hw``, ``equality`` (the benchmarks' and the backend check's files) and ``shifts``
-(sweep points per variant).
+``bench``, ``hw``, ``equality`` (the benchmarks' and the backend check's files), ``shifts``
+(sweep points per variant) and ``grips`` (grip_by_feel's grips by feel and by one angle).
 """
 
 from __future__ import annotations
@@ -259,6 +259,30 @@ def shifts_table(record: dict) -> str:
     return "\n".join(lines)
 
 
+def grips_table(record: dict) -> str:
+    """grip_by_feel's grips (``measure_grips``): total success (%) per grip and member, with the
+    range of the pads' peak squeeze over the trials."""
+    members = list(dict.fromkeys(row["object"] for row in record["rows"]))
+    grips = list(dict.fromkeys(row["grip"] for row in record["rows"]))
+    rows = {(row["grip"], row["object"]): row for row in record["rows"]}
+    lines = ["| grip | " + " | ".join(members) + " |", "|" + "---|" * (1 + len(members))]
+    for grip in grips:
+        cells = []
+        for name in members:
+            row = rows[grip, name]
+            low, high = row["peak_squeeze_n"]
+            cells.append(f"{_percent(row['total'])} ({low:.0f}-{high:.0f} N)")
+        lines.append(f"| {grip} | " + " | ".join(cells) + " |")
+    trials = {row["trials"] for row in record["rows"]}
+    lines += [
+        "",
+        f"Total success (%) over {'/'.join(map(str, sorted(trials)))} scripted demonstrations per cell "
+        f"(seeds {record['seeds'][0]}-{record['seeds'][-1]}), and the pads' peak squeeze; every ball "
+        f"cracks above {record['crush_force_n']:g} N.",
+    ]
+    return "\n".join(lines)
+
+
 KINDS = {
     "paper": lambda records: paper_table(records),
     "stages": lambda records: stages_table(*records),
@@ -267,6 +291,7 @@ KINDS = {
     "hw": lambda records: hw_table(*records),
     "equality": lambda records: equality_table(*records),
     "shifts": lambda records: shifts_table(*records),
+    "grips": lambda records: grips_table(*records),
 }
 
 
@@ -320,9 +345,30 @@ def plot_shifts(record: dict, path: str | Path) -> Path:
     return path
 
 
+def write_grips(path: str | Path, seeds: Sequence[int]) -> Path:
+    """Measures grip_by_feel's grips (the demonstrator and the fixed-angle baseline) on ``seeds``
+    and writes their summary file (with the code's revision)."""
+    from biact_drake.policy.checkpoint import git_revision
+    from biact_drake.tasks.grip_by_feel import measure_grips
+
+    record = {**measure_grips(seeds), "git_revision": git_revision()}
+    record["command"] = f"python -m biact_drake.evaluation.study --grips {path} {seeds[0]} {len(seeds)}"
+    path = Path(path)
+    path.write_text(json.dumps(record, indent=1) + "\n")
+    return path
+
+
 def main(args: Sequence[str]) -> int:
     """``python -m biact_drake.evaluation.study DOC.md ...`` regenerates the docs' tables;
-    ``... --plot-shifts SHIFTS.json PNG`` draws a shifts file."""
+    ``... --plot-shifts SHIFTS.json PNG`` draws a shifts file; ``... --grips OUT.json FIRST N``
+    measures grip_by_feel's grips on N seeds from FIRST."""
+    if args[:1] == ["--grips"]:
+        if len(args) != 4 or not (args[2].isdigit() and args[3].isdigit()):
+            print("usage: python -m biact_drake.evaluation.study --grips OUT.json FIRST_SEED COUNT", file=sys.stderr)
+            return 2
+        first, count = int(args[2]), int(args[3])
+        print(f"wrote {write_grips(args[1], list(range(first, first + count)))}")
+        return 0
     if args[:1] == ["--plot-shifts"]:
         if len(args) != 3:
             print("usage: python -m biact_drake.evaluation.study --plot-shifts SHIFTS.json PNG", file=sys.stderr)

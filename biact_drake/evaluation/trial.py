@@ -104,6 +104,8 @@ def _decided(task, stages: dict, positions: np.ndarray, joint_speeds: np.ndarray
     """Nothing can change any more: the object left the table, or it all succeeded and came to rest."""
     if len(positions) and positions[-1, 2] < -0.02:  # below the table top: it fell off
         return True
+    if not stages.get("intact", True):  # crushed (grip_by_feel): failed for good
+        return True
     rest = int(REST_TIME * rate)
     if not all(stages.values()) or len(positions) <= rest or len(joint_speeds) <= rest:
         return False
@@ -190,6 +192,12 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
     )
     rate = execution.rate_hz
     judge_log = LogVectorOutput(station.GetOutputPort("plant_state"), builder, 1.0 / rate)
+    # The pads' squeeze, for a task whose judge reads it (grip_by_feel's crush limit).
+    contact_log = (
+        LogVectorOutput(station.GetOutputPort("follower_contact_torque"), builder, 1.0 / rate)
+        if task.judges_grip
+        else None
+    )
     fine_logs = {
         name: LogVectorOutput(station.GetOutputPort(name), builder, config.control_period)
         for name in ("current", "plant_state")
@@ -254,7 +262,13 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
             continue  # the oracle redoes the whole demonstration
         states = judge_log.FindLog(context).data().T
         stages, positions = judge_run(
-            task, job.object_name, station, context, judge_log.FindLog(context).sample_times(), states
+            task,
+            job.object_name,
+            station,
+            context,
+            judge_log.FindLog(context).sample_times(),
+            states,
+            _contact_torques(contact_log, context),
         )
         if first_success is None and all(stages.values()):
             first_success = t
@@ -267,7 +281,15 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         visualizer.PublishRecording()
 
     times = judge_log.FindLog(context).sample_times()
-    stages, _ = judge_run(task, job.object_name, station, context, times, judge_log.FindLog(context).data().T)
+    stages, _ = judge_run(
+        task,
+        job.object_name,
+        station,
+        context,
+        times,
+        judge_log.FindLog(context).data().T,
+        _contact_torques(contact_log, context),
+    )
     if first_success is None and all(stages.values()):
         first_success = float(context.get_time())
     counts = policy_system.counts(context)
@@ -345,3 +367,7 @@ def _follower_joints(plant):
     from biact_drake.station.arm import ArmJoints
 
     return ArmJoints.of(plant, plant.GetModelInstanceByName(FOLLOWER))
+
+
+def _contact_torques(log, context) -> np.ndarray | None:
+    return None if log is None else log.FindLog(context).data().T

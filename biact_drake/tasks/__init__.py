@@ -18,7 +18,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from biact_drake.core.config import check_number
 from biact_drake.core.errors import UserError
 from biact_drake.station.plant import SceneHook
-from biact_drake.tasks import drawer, pick_place
+from biact_drake.tasks import drawer, grip_by_feel, pick_place
 from biact_drake.tasks.grasping import GraspPlan
 from biact_drake.tasks.objects import OBJECTS, PAPER_OBJECTS, TRAINED_OBJECTS, check_objects, object_body
 
@@ -45,20 +45,30 @@ class Task:
     evaluated_objects: tuple[str, ...] | None = None
     # Trials per object of an evaluation, the paper's: 10 per object for pick-and-place, 5 for the drawer.
     eval_trials: int = 10
+    # The objects ``--objects all`` means (None: the paper's nine).
+    all_objects: tuple[str, ...] | None = None
+    # Whether the judge reads the pads' squeeze (the follower's contact torques): grip_by_feel's
+    # crush limits.
+    judges_grip: bool = False
 
     def objects_to_evaluate(self, text: str | None = None) -> list[str]:
-        """The objects of ``--objects``: ``all`` (the paper's nine), comma-separated names, or (None) the
-        task's evaluated objects; each checked to be one of the nine."""
+        """The objects of ``--objects``: ``all`` (the task's all, by default the paper's nine),
+        comma-separated names, or (None) the task's evaluated objects; each checked to be one the
+        task takes."""
+        every = self.all_objects or PAPER_OBJECTS
         if text is None:
-            names = list(self.evaluated_objects or PAPER_OBJECTS)
+            names = list(self.evaluated_objects or every)
         elif text == "all":
-            names = list(PAPER_OBJECTS)
+            names = list(every)
         else:
             names = [name.strip() for name in text.split(",") if name.strip()]
         try:
-            return check_objects(names)
+            names = check_objects(names)
         except ValueError as error:
             raise UserError(str(error)) from None
+        if self.all_objects is not None and not set(names) <= set(self.all_objects):
+            raise UserError(f"{self.name}'s objects are {', '.join(self.all_objects)}, got {', '.join(names)}")
+        return names
 
     def stop_time(self, stop_after: str | float | None) -> float | None:
         """The policy's stop time (s) for ``--stop-after``: seconds, or "demonstration" (the task's
@@ -78,9 +88,16 @@ class Task:
         """Where the object starts for ``seed``: the pose a collection's demonstration of that seed uses."""
         return self.make_plan(object_name, seed, np.asarray(home, dtype=float)).object_pose
 
-    def judge(self, object_name: str, times, object_positions, openings=None, derailed: bool = False) -> dict:
-        """Stage success (in :attr:`stages` order) from the object's true positions (T × 3) at ``times``."""
+    def judge(
+        self, object_name: str, times, object_positions, openings=None, derailed: bool = False, contact_torques=None
+    ) -> dict:
+        """Stage success (in :attr:`stages` order) from the object's true positions (T × 3) at
+        ``times`` (and, for a task that :attr:`judges_grip`, the follower's contact torques, T × 5)."""
         spec = OBJECTS[object_name]
+        if self.judges_grip:
+            if contact_torques is None:
+                raise ValueError(f"the {self.name} task's judge needs the follower's contact torques")
+            return grip_by_feel.judge_grip_by_feel(spec, times, object_positions, contact_torques[:, -1]).as_dict()
         if self.has_drawer:
             return drawer.judge_drawer(spec, openings, object_positions, derailed).as_dict()
         return pick_place.judge_pick_place(spec, times, object_positions).as_dict()
@@ -108,6 +125,18 @@ TASKS: dict[str, Task] = {
         evaluated_objects=(drawer.DEFAULT_OBJECT,),
         eval_trials=5,
     ),
+    "grip_by_feel": Task(
+        "grip_by_feel",
+        grip_by_feel.STAGES,
+        grip_by_feel.DURATION_RANGE,
+        grip_by_feel.TRAINED_MEMBERS,
+        grip_by_feel.make_grip_by_feel_plan,
+        grip_by_feel.grip_by_feel_scene,
+        None,
+        evaluated_objects=grip_by_feel.MEMBERS,
+        all_objects=grip_by_feel.MEMBERS,
+        judges_grip=True,
+    ),
 }
 
 
@@ -133,9 +162,18 @@ def scene_for(task: str, object_name: str | None = None) -> SceneHook | None:
     return spec.make_scene(object_name, None)
 
 
-def judge_run(task: Task, object_name: str, station, root_context, times: np.ndarray, plant_states: np.ndarray):
+def judge_run(
+    task: Task,
+    object_name: str,
+    station,
+    root_context,
+    times: np.ndarray,
+    plant_states: np.ndarray,
+    contact_torques: np.ndarray | None = None,
+):
     """Judges a run of ``task`` in ``station`` (either station; its context ``root_context`` at the
-    run's end) from the plant's states (T × (nq + nv)) sampled at ``times`` (100 Hz).
+    run's end) from the plant's states (T × (nq + nv)) sampled at ``times`` (100 Hz), and for a task
+    that :attr:`Task.judges_grip` the station's ``follower_contact_torque`` at the same times (T × 5).
 
     The one judge of demonstrations and policy trials alike: the object's (and drawer's) true
     positions, never what an operator or a policy believes. Returns (stages, object positions T × 3).
@@ -148,7 +186,7 @@ def judge_run(task: Task, object_name: str, station, root_context, times: np.nda
         openings = plant_states[:, slide.position_start()]
         rails = station.GetSubsystemByName("scene_forces")
         derailed = rails.derailed(rails.GetMyContextFromRoot(root_context))
-    return task.judge(object_name, times, positions, openings, derailed), positions
+    return task.judge(object_name, times, positions, openings, derailed, contact_torques), positions
 
 
 def object_positions(plant: MultibodyPlant, object_name: str, plant_states: np.ndarray) -> np.ndarray:

@@ -78,7 +78,7 @@ def run_scripted_demonstration(
             painted_models=[object_name],
         ),
     )
-    names = ("plant_state", "follower_state", "leader_state", "hand_torque")
+    names = ("plant_state", "follower_state", "leader_state", "hand_torque", "follower_contact_torque")
     loggers = {name: LogVectorOutput(station.GetOutputPort(name), builder, JUDGE_PERIOD) for name in names}
     added = add_systems(builder, station) if add_systems is not None else None
     diagram = builder.Build()
@@ -95,5 +95,7 @@ def run_scripted_demonstration(
     context = simulator.get_context()
     signals = {name: log.FindLog(context).data().T.copy() for name, log in loggers.items()}
     times = loggers["plant_state"].FindLog(context).sample_times()
-    stages, positions = judge_run(spec, object_name, station, context, times, signals["plant_state"])
+    stages, positions = judge_run(
+        spec, object_name, station, context, times, signals["plant_state"], signals["follower_contact_torque"]
+    )
     return Demonstration(task, object_name, seed, duration, stages, times, positions, signals, wall, added)

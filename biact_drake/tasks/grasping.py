@@ -26,7 +26,9 @@ class Grasp:
     open_duration: float  # s
     gripper_open: float  # rad: the gripper's angle before and after the grasp
     close_rate: float  # rad/s while closing
-    grip_torque: float  # N·m felt on the leader's gripper that ends the closing
+    grip_torque: float  # N·m felt on the leader's gripper that ends the closing (inf: none does)
+    # rad: the closing stops here whatever is felt (an angle-only grip; 0: fully closed)
+    close_to: float = 0.0
 
     @property
     def end(self) -> float:
@@ -101,7 +103,8 @@ class ScriptedGraspOperator(LeafSystem):
         current = int(index)
         if current >= 0:
             grasp = plan.grasps[current]
-            if not felt and grasp.close_end <= t < grasp.open_start and waited < self.MAX_WAIT:
+            waits = np.isfinite(grasp.grip_torque)  # an angle-only grip feels for nothing
+            if waits and not felt and grasp.close_end <= t < grasp.open_start and waited < self.MAX_WAIT:
                 waited += h
                 t -= h
         k = self._grasp_at(t)
@@ -118,7 +121,7 @@ class ScriptedGraspOperator(LeafSystem):
                 if not felt and t > grasp.close_start + self.EASE_IN and feeling >= grasp.grip_torque:
                     felt = 1.0
                 closing_rate = 0.0 if felt else grasp.close_rate * min(1.0, (t - grasp.close_start) / self.EASE_IN)
-                command = max(command - closing_rate * h, 0.0)
+                command = max(command - closing_rate * h, grasp.close_to)
                 opened_from = command
                 position[-1], rate[-1] = command, -closing_rate
             else:

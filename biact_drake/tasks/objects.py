@@ -46,6 +46,10 @@ class ObjectSpec:
     height: float = 0.0  # m, cylinders only
     liquid_fraction: float = 0.0  # share of the mass that sloshes
     trained: bool = False  # one of the two objects the paper trained on
+    friction: float = 0.8  # the surface's Coulomb friction (static = dynamic)
+    # N: the squeeze between the pads above which the object is crushed (None: it never is);
+    # judged from the simulator's contact forces (tasks.grip_by_feel), not felt by the physics.
+    crush_force: float | None = None
 
     @property
     def stiffness(self) -> float:
@@ -105,6 +109,8 @@ def register_object(spec: ObjectSpec, color: tuple[float, float, float]) -> Obje
         raise ValueError(f"an object's hardness is one of {', '.join(HARDNESS_STIFFNESS)}, got {spec.hardness!r}")
     if not (spec.diameter > 0 and spec.mass > 0 and 0 <= spec.liquid_fraction < 1):
         raise ValueError(f"{spec.name}: diameter and mass must be > 0 and liquid_fraction in [0, 1)")
+    if not spec.friction > 0 or (spec.crush_force is not None and not spec.crush_force > 0):
+        raise ValueError(f"{spec.name}: friction and crush_force (when given) must be > 0")
     if len(color) != 3 or not all(0 <= c <= 1 for c in color):
         raise ValueError(f"{spec.name}: a colour is three numbers in [0, 1], got {color!r}")
     OBJECTS[spec.name] = spec
@@ -116,8 +122,8 @@ def _proximity(spec: ObjectSpec) -> str:
     return f"""<drake:proximity_properties>
           <drake:point_contact_stiffness>{spec.stiffness}</drake:point_contact_stiffness>
           <drake:hunt_crossley_dissipation>3.0</drake:hunt_crossley_dissipation>
-          <drake:mu_dynamic>0.8</drake:mu_dynamic>
-          <drake:mu_static>0.8</drake:mu_static>
+          <drake:mu_dynamic>{spec.friction}</drake:mu_dynamic>
+          <drake:mu_static>{spec.friction}</drake:mu_static>
         </drake:proximity_properties>"""
 
 

@@ -1,0 +1,93 @@
+"""grip_by_feel: five balls that look the same, a demonstrator that grips by feel, and a grip of
+one angle that cannot suit them all."""
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+
+from biact_drake.core.errors import UserError
+from biact_drake.station.config import StationConfig
+from biact_drake.tasks import get_task, grip_by_feel
+from biact_drake.tasks.demonstration import run_scripted_demonstration
+from biact_drake.tasks.objects import OBJECTS, PAPER_OBJECTS
+
+HOME = np.asarray(StationConfig().initial_positions, dtype=float)
+
+
+def test_the_members_look_the_same_and_differ_only_in_their_core():
+    from biact_drake.tasks.objects import _COLORS, object_sdf
+
+    specs = [OBJECTS[name] for name in grip_by_feel.MEMBERS]
+    assert len({spec.stiffness for spec in specs}) == 5
+    assert {dc.replace(spec, name="", hardness="medium") for spec in specs} == {
+        dc.replace(specs[0], name="", hardness="medium")
+    }
+    assert len({_COLORS[name] for name in grip_by_feel.MEMBERS}) == 1
+    # What the cameras render (the visual geometry and its colour) is the same text for all five.
+    visuals = {object_sdf(spec).split("<visual")[1].split("</visual>")[0] for spec in specs}
+    assert len(visuals) == 1
+    assert not set(grip_by_feel.MEMBERS) & set(PAPER_OBJECTS)
+
+
+def test_the_task_takes_its_members_and_refuses_other_objects():
+    task = get_task("grip_by_feel")
+    assert task.objects_to_evaluate() == list(grip_by_feel.MEMBERS)
+    assert task.objects_to_evaluate("all") == list(grip_by_feel.MEMBERS)
+    assert task.default_objects == grip_by_feel.TRAINED_MEMBERS
+    with pytest.raises(UserError, match="grip_by_feel's objects"):
+        task.objects_to_evaluate("softball")
+    with pytest.raises(ValueError, match="grip_by_feel's objects"):
+        task.make_plan("softball", 0, HOME)
+    # The paper's task still means its nine by "all".
+    assert get_task("pick_place").objects_to_evaluate("all") == list(PAPER_OBJECTS)
+
+
+def test_the_crush_judge_reads_a_sustained_squeeze_not_a_touch():
+    spec = OBJECTS["ball_rigid"]
+    times = np.arange(300) * 0.01
+    positions = np.tile([0.13, -0.14, 0.06], (300, 1))
+    limit_torque = grip_by_feel.CRUSH_FORCE * 2 * 0.01  # the contact torque at the crush limit
+
+    def judge(torques):
+        return grip_by_feel.judge_grip_by_feel(spec, times, positions, torques).as_dict()
+
+    spike = np.full(300, 0.5 * limit_torque)
+    spike[100:104] = 3 * limit_torque  # 40 ms: shorter than CRUSH_HOLD
+    assert judge(spike)["intact"]
+    held = spike.copy()
+    held[100:106] = 1.1 * limit_torque  # 60 ms above the limit
+    assert judge(held) == {"pick": False, "move": False, "place": False, "intact": False}
+    # The squeeze is the motor-side contact torque through both fingers' lever.
+    assert grip_by_feel.squeeze_forces([limit_torque])[0] == pytest.approx(grip_by_feel.CRUSH_FORCE)
+
+
+def test_the_judge_needs_the_contact_torques():
+    task = get_task("grip_by_feel")
+    with pytest.raises(ValueError, match="contact torques"):
+        task.judge("ball_rigid", np.arange(3) * 0.01, np.zeros((3, 3)))
+
+
+def _peak_squeeze(demo) -> float:
+    squeeze = grip_by_feel.squeeze_forces(demo.signals["follower_contact_torque"][:, -1])
+    return grip_by_feel.sustained_peak(squeeze, int(round(grip_by_feel.CRUSH_HOLD / 0.01)))
+
+
+@pytest.mark.parametrize("name", ["ball_very_soft", "ball_rigid"])
+def test_the_demonstrator_grips_the_softest_and_the_stiffest_by_feel(name):
+    demo = run_scripted_demonstration("grip_by_feel", name, 3)
+    assert all(demo.stages.values()), demo.stages
+    assert 3.0 < _peak_squeeze(demo) < grip_by_feel.CRUSH_FORCE
+
+
+def test_one_gripper_angle_drops_the_soft_ball_or_cracks_the_rigid_one():
+    """The baseline closes every ball to one angle: shallow, the soft ball slides out of the pads;
+    deep enough to hold it, the same angle cracks the rigid ball (the docs' table has every depth)."""
+    soft = run_scripted_demonstration(
+        "grip_by_feel", "ball_very_soft", 3, plan=grip_by_feel.make_fixed_angle_plan("ball_very_soft", 3, HOME, 0.002)
+    )
+    assert soft.stages["intact"] and not soft.stages["place"], soft.stages
+    rigid = run_scripted_demonstration(
+        "grip_by_feel", "ball_rigid", 3, plan=grip_by_feel.make_fixed_angle_plan("ball_rigid", 3, HOME, 0.006)
+    )
+    assert not rigid.stages["intact"] and _peak_squeeze(rigid) > grip_by_feel.CRUSH_FORCE

@@ -94,7 +94,10 @@ def add_parsers(subparsers) -> None:
     collect = subparsers.add_parser("collect", help="record scripted demonstrations of a task (resumable)")
     collect.add_argument("--task", choices=TASKS, default="pick_place")
     collect.add_argument(
-        "--objects", default=None, help="comma-separated object names (default: softball,foam_ball; drawer: foam_ball)"
+        "--objects",
+        default=None,
+        help="comma-separated object names (default: softball,foam_ball; drawer: foam_ball; "
+        "grip_by_feel: ball_very_soft,ball_rigid)",
     )
     collect.add_argument("--episodes", type=int, default=50)
     collect.add_argument("--out", type=Path, required=True, help="directory of episode files")

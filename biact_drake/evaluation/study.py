@@ -28,6 +28,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
 from biact_drake.autonomy.config import ExecutionConfig
@@ -345,11 +346,55 @@ def plot_shifts(record: dict, path: str | Path) -> Path:
     return path
 
 
+def measure_grips(seeds: Sequence[int], squeezes: Sequence[float] | None = None, config=None) -> dict:
+    """grip_by_feel's demonstrator, gripping by feel, and the fixed-angle baseline at each of
+    ``squeezes`` (m past the surface; default BASELINE_SQUEEZES), on every member, one scripted
+    demonstration per seed: per grip and member the success of each stage and the pads' peak
+    squeeze (N, held CRUSH_HOLD s). A summary record for the docs."""
+    from biact_drake.station.config import StationConfig
+    from biact_drake.tasks.demonstration import run_scripted_demonstration
+    from biact_drake.tasks.grip_by_feel import (
+        BASELINE_SQUEEZES,
+        CRUSH_FORCE,
+        CRUSH_HOLD,
+        MEMBERS,
+        STAGES,
+        make_fixed_angle_plan,
+        squeeze_forces,
+        sustained_peak,
+    )
+
+    config = config or StationConfig()
+    squeezes = BASELINE_SQUEEZES if squeezes is None else squeezes
+    home = np.asarray(config.initial_positions, dtype=float)
+    grips = {"by feel": None, **{f"one angle, {1000 * s:g} mm": s for s in squeezes}}
+    rows = []
+    for grip, squeeze in grips.items():
+        for name in MEMBERS:
+            runs = []
+            for seed in seeds:
+                plan = None if squeeze is None else make_fixed_angle_plan(name, seed, home, squeeze)
+                demo = run_scripted_demonstration("grip_by_feel", name, seed, config, plan=plan)
+                squeeze_n = squeeze_forces(demo.signals["follower_contact_torque"][:, -1])
+                samples = max(1, int(round(CRUSH_HOLD / float(np.median(np.diff(demo.times))))))
+                runs.append((demo.stages, sustained_peak(squeeze_n, samples)))
+            rows.append(
+                {
+                    "grip": grip,
+                    "object": name,
+                    "trials": len(runs),
+                    "success": {stage: float(np.mean([s[stage] for s, _ in runs])) for stage in STAGES},
+                    "total": float(np.mean([all(s.values()) for s, _ in runs])),
+                    "peak_squeeze_n": [float(min(p for _, p in runs)), float(max(p for _, p in runs))],
+                }
+            )
+    return {"task": "grip_by_feel", "seeds": list(seeds), "crush_force_n": CRUSH_FORCE, "rows": rows}
+
+
 def write_grips(path: str | Path, seeds: Sequence[int]) -> Path:
     """Measures grip_by_feel's grips (the demonstrator and the fixed-angle baseline) on ``seeds``
     and writes their summary file (with the code's revision)."""
     from biact_drake.policy.checkpoint import git_revision
-    from biact_drake.tasks.grip_by_feel import measure_grips
 
     record = {**measure_grips(seeds), "git_revision": git_revision()}
     record["command"] = f"python -m biact_drake.evaluation.study --grips {path} {seeds[0]} {len(seeds)}"

@@ -140,36 +140,3 @@ def judge_grip_by_feel(spec: ObjectSpec, times, object_positions, gripper_contac
 
 # The baseline's grips: how far past the ball's surface the hand closes the gripper (m).
 BASELINE_SQUEEZES = (0.002, 0.004, 0.006, 0.008)
-
-
-def measure_grips(seeds, squeezes=BASELINE_SQUEEZES, members=MEMBERS, config=None) -> dict:
-    """The demonstrator's grip by feel and the fixed-angle baseline at each of ``squeezes``, on
-    every member, one scripted demonstration per seed: per grip and member the success of each
-    stage and the pads' peak squeeze (N, held CRUSH_HOLD s). A summary record for the docs."""
-    from biact_drake.station.config import StationConfig
-    from biact_drake.tasks.demonstration import run_scripted_demonstration
-
-    config = config or StationConfig()
-    home = np.asarray(config.initial_positions, dtype=float)
-    grips = {"by feel": None, **{f"one angle, {1000 * s:g} mm": s for s in squeezes}}
-    rows = []
-    for grip, squeeze in grips.items():
-        for name in members:
-            runs = []
-            for seed in seeds:
-                plan = None if squeeze is None else make_fixed_angle_plan(name, seed, home, squeeze)
-                demo = run_scripted_demonstration("grip_by_feel", name, seed, config, plan=plan)
-                squeeze_n = squeeze_forces(demo.signals["follower_contact_torque"][:, -1])
-                samples = max(1, int(round(CRUSH_HOLD / float(np.median(np.diff(demo.times))))))
-                runs.append((demo.stages, sustained_peak(squeeze_n, samples)))
-            rows.append(
-                {
-                    "grip": grip,
-                    "object": name,
-                    "trials": len(runs),
-                    "success": {stage: float(np.mean([s[stage] for s, _ in runs])) for stage in STAGES},
-                    "total": float(np.mean([all(s.values()) for s, _ in runs])),
-                    "peak_squeeze_n": [float(min(p for _, p in runs)), float(max(p for _, p in runs))],
-                }
-            )
-    return {"task": "grip_by_feel", "seeds": list(seeds), "crush_force_n": CRUSH_FORCE, "rows": rows}

@@ -111,7 +111,7 @@ def paper_table(records: Sequence[dict]) -> str:
     else:
         how = "; ".join(f"{r['label']}: {r['trials']} trials, seed set {r['eval_seed_set']}" for r in records)
     lines += ["", f"Total success (%): {how}."]
-    if not pick_place:
+    if task == {"drawer"}:  # the paper has no other task (grip_by_feel is this lab's)
         lines[-1] += f" The paper: Bi-ACT {PAPER_DRAWER} % at every stage over 5 trials."
     return "\n".join(lines)
 

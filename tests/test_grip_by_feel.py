@@ -69,8 +69,7 @@ def test_the_judge_needs_the_contact_torques():
 
 
 def _peak_squeeze(demo) -> float:
-    squeeze = grip_by_feel.squeeze_forces(demo.signals["follower_contact_torque"][:, -1])
-    return grip_by_feel.sustained_peak(squeeze, int(round(grip_by_feel.CRUSH_HOLD / 0.01)))
+    return grip_by_feel.peak_squeeze(demo.times, demo.signals["follower_contact_torque"][:, -1])
 
 
 @pytest.mark.parametrize("name", ["ball_very_soft", "ball_rigid"])

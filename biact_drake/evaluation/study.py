@@ -350,18 +350,16 @@ def measure_grips(seeds: Sequence[int], squeezes: Sequence[float] | None = None,
     """grip_by_feel's demonstrator, gripping by feel, and the fixed-angle baseline at each of
     ``squeezes`` (m past the surface; default BASELINE_SQUEEZES), on every member, one scripted
     demonstration per seed: per grip and member the success of each stage and the pads' peak
-    squeeze (N, held CRUSH_HOLD s). A summary record for the docs."""
+    squeeze (N, held CRUSH_HOLD s: ``peak_squeeze``). A summary record for the docs."""
     from biact_drake.station.config import StationConfig
     from biact_drake.tasks.demonstration import run_scripted_demonstration
     from biact_drake.tasks.grip_by_feel import (
         BASELINE_SQUEEZES,
         CRUSH_FORCE,
-        CRUSH_HOLD,
         MEMBERS,
         STAGES,
         make_fixed_angle_plan,
-        squeeze_forces,
-        sustained_peak,
+        peak_squeeze,
     )
 
     config = config or StationConfig()
@@ -375,9 +373,7 @@ def measure_grips(seeds: Sequence[int], squeezes: Sequence[float] | None = None,
             for seed in seeds:
                 plan = None if squeeze is None else make_fixed_angle_plan(name, seed, home, squeeze)
                 demo = run_scripted_demonstration("grip_by_feel", name, seed, config, plan=plan)
-                squeeze_n = squeeze_forces(demo.signals["follower_contact_torque"][:, -1])
-                samples = max(1, int(round(CRUSH_HOLD / float(np.median(np.diff(demo.times))))))
-                runs.append((demo.stages, sustained_peak(squeeze_n, samples)))
+                runs.append((demo.stages, peak_squeeze(demo.times, demo.signals["follower_contact_torque"][:, -1])))
             rows.append(
                 {
                     "grip": grip,

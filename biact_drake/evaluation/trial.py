@@ -248,6 +248,14 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
     first_success = None
     policy_system = station.GetSubsystemByName("policy")
     stop_reason = None
+
+    def judge(states: np.ndarray):
+        """The task's judge on the run so far (its plant states on the judge's grid)."""
+        contact_torques = None if contact_log is None else contact_log.FindLog(context).data().T
+        return judge_run(
+            task, job.object_name, station, context, judge_log.FindLog(context).sample_times(), states, contact_torques
+        )
+
     while t < cap - 1e-9:
         t = min(cap, t + CHECK_PERIOD)
         simulator.AdvanceTo(t)
@@ -261,15 +269,7 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         if demonstration is not None:
             continue  # the oracle redoes the whole demonstration
         states = judge_log.FindLog(context).data().T
-        stages, positions = judge_run(
-            task,
-            job.object_name,
-            station,
-            context,
-            judge_log.FindLog(context).sample_times(),
-            states,
-            _contact_torques(contact_log, context),
-        )
+        stages, positions = judge(states)
         if first_success is None and all(stages.values()):
             first_success = t
         speeds = follower.motor_velocities(states[:, plant.num_positions() :])  # the gripper in rad/s too
@@ -280,16 +280,7 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         visualizer.StopRecording()
         visualizer.PublishRecording()
 
-    times = judge_log.FindLog(context).sample_times()
-    stages, _ = judge_run(
-        task,
-        job.object_name,
-        station,
-        context,
-        times,
-        judge_log.FindLog(context).data().T,
-        _contact_torques(contact_log, context),
-    )
+    stages, _ = judge(judge_log.FindLog(context).data().T)
     if first_success is None and all(stages.values()):
         first_success = float(context.get_time())
     counts = policy_system.counts(context)
@@ -367,7 +358,3 @@ def _follower_joints(plant):
     from biact_drake.station.arm import ArmJoints
 
     return ArmJoints.of(plant, plant.GetModelInstanceByName(FOLLOWER))
-
-
-def _contact_torques(log, context) -> np.ndarray | None:
-    return None if log is None else log.FindLog(context).data().T

@@ -47,6 +47,8 @@ TRAINED_MEMBERS = ("ball_very_soft", "ball_rigid")
 # (a faster closing overshoots on a rigid core before the feel catches up).
 GRIP_TORQUE = (0.09, 0.10)
 CLOSE_RATE = 0.6  # rad/s
+# The baseline's grips: how far past the ball's surface the hand closes the gripper (m).
+BASELINE_SQUEEZES = (0.002, 0.004, 0.006, 0.008)
 # A soft core takes longer to reach the felt grip: the operator may wait for it (MAX_WAIT).
 DURATION_RANGE = (PICK_PLACE_DURATION_RANGE[0], PICK_PLACE_DURATION_RANGE[1] + ScriptedGraspOperator.MAX_WAIT)
 
@@ -112,6 +114,14 @@ def sustained_peak(values: np.ndarray, samples: int) -> float:
     return float(windows.min(axis=1).max())
 
 
+def peak_squeeze(times, gripper_contact_torques) -> float:
+    """The largest squeeze between the pads (N) held for CRUSH_HOLD s, from the gripper's contact
+    torques sampled at ``times``: what the crush judge compares with the crush limit."""
+    times = np.asarray(times, dtype=float)
+    period = float(np.median(np.diff(times))) if len(times) > 1 else 0.01
+    return sustained_peak(squeeze_forces(gripper_contact_torques), max(1, int(round(CRUSH_HOLD / period))))
+
+
 @dc.dataclass
 class GripStageResult:
     pick: bool
@@ -128,15 +138,6 @@ def judge_grip_by_feel(spec: ObjectSpec, times, object_positions, gripper_contac
     held above the ball's crush limit for CRUSH_HOLD s. A crushed ball fails every stage: the
     trial has broken what it was to carry."""
     stages = judge_pick_place(spec, times, object_positions)
-    times = np.asarray(times, dtype=float)
-    squeeze = squeeze_forces(gripper_contact_torques)
-    period = float(np.median(np.diff(times))) if len(times) > 1 else 0.01
-    samples = max(1, int(round(CRUSH_HOLD / period)))
-    intact = sustained_peak(squeeze, samples) <= spec.crush_force
-    if not intact:
+    if peak_squeeze(times, gripper_contact_torques) > spec.crush_force:
         return GripStageResult(False, False, False, False)
     return GripStageResult(stages.pick, stages.move, stages.place, True)
-
-
-# The baseline's grips: how far past the ball's surface the hand closes the gripper (m).
-BASELINE_SQUEEZES = (0.002, 0.004, 0.006, 0.008)

@@ -247,22 +247,46 @@ def test_distractors_lie_on_the_table_away_from_the_stand_and_change_nothing_els
     assert apply_factor(EvalSetup(policy="x", task="pick_place"), "nudge", 20).perturbation.nudge_mm == 20
 
 
-def test_a_sweep_writes_every_output(pick_place_collection, tmp_path, capsys):
+def test_a_breaking_point_sweep_writes_every_output_and_stops_at_the_first_value_below_its_rate(
+    pick_place_collection, tmp_path, capsys
+):
+    """The oracle redoes the foam ball's demonstration where it was recorded, and misses it 4 cm
+    further out (it grasps where the ball was): the sweep stops there and never runs 8 cm."""
+    from biact_drake.evaluation.study import breaking_record, breaking_table, main, plot_shifts
+
     directory, _, _ = pick_place_collection
     out = tmp_path / "sweep"
     args = ["sweep", "--policy", f"replay:{directory}", "--task", "pick_place", "--objects", "foam_ball"]
-    args += ["--vary", "delay=0,20"]
+    args += ["--vary", "object_x=0,0.04,0.08", "--until-below", "0.9"]
     assert cli.main([*args, "--out", str(out), "--record", "--json"]) == 0
     sweep = json.loads(capsys.readouterr().out)
-    assert sweep["factor"] == "delay" and [row["value"] for row in sweep["values"]] == [0.0, 20.0]
+    assert sweep["factor"] == "object_x" and [row["value"] for row in sweep["values"]] == [0.0, 0.04]
+    assert sweep["values"][0]["success"]["total"] == 1.0 and sweep["values"][1]["success"]["total"] == 0.0
+    assert sweep["breaking_point"] == 0.04 and sweep["values_asked"] == [0.0, 0.04, 0.08]
     for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png"):
         assert (out / name).stat().st_size > 0
-    for value in ("0", "20"):
-        assert (out / f"delay_{value}" / "results.json").is_file()
+    assert "Breaking point (total success below 90 %): 0.04" in (out / "sweep.md").read_text()
+    for value in ("0", "0.04"):
+        assert (out / f"object_x_{value}" / "results.json").is_file()
         # --record: each value's trials as episode files beside its results.
-        assert len(list((out / f"delay_{value}" / "trials").glob("*.hdf5"))) == 1
-    # The oracle redoes the foam ball's demonstration without a delay.
-    assert sweep["values"][0]["success"]["total"] == 1.0
+        assert len(list((out / f"object_x_{value}" / "trials").glob("*.hdf5"))) == 1
+    assert not (out / "object_x_0.08").exists()
+    assert cli.main([*args, "--until-below", "1.5", "--out", str(tmp_path / "x")]) == 2
+    assert "--until-below must be a success rate in (0, 1]" in capsys.readouterr().err
+
+    # The study's file of breaking points: each variant's sweeps, their table and figure.
+    record = breaking_record({"A": [out], "B": [out]}, "the oracle, foam ball")
+    sweep_a = record["variants"]["A"]["sweeps"][0]
+    assert record["threshold"] == 0.9 and sweep_a["breaking_point"] == 0.04 and sweep_a["objects"] == ["foam_ball"]
+    assert sweep_a["eval_seed_set"] == 0 and len(sweep_a["points"]) == 2
+    table = breaking_table(record)
+    assert "| object offset x (m) | 0, 0.04, 0.08 | **0.04** (0) | **0.04** (0) |" in table
+    assert plot_shifts(record, tmp_path / "breaking.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["--breaking", str(tmp_path / "b.json"), "the oracle", f"A={out}", f"B={out}"]) == 0
+    assert json.loads((tmp_path / "b.json").read_text())["variants"]["B"]["sweeps"][0]["breaking_point"] == 0.04
+    with pytest.raises(ValueError, match="not a breaking-point sweep"):
+        (out / "sweep.json").write_text(json.dumps({k: v for k, v in sweep.items() if k != "until_below"}))
+        breaking_record({"A": [out]}, "")
     assert parse_vary("mass=0.5,2") == ("mass", [0.5, 2.0])
     assert cli.main(["sweep", "--policy", "x", "--task", "pick_place", "--vary", "wind=1"]) == 2
     assert "unknown factor 'wind'" in capsys.readouterr().err

@@ -180,6 +180,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             resume=args.resume,
             record=args.record,
             on_result=lambda result, new: progress.update(),
+            until_below=args.until_below,
+            seed=args.seed,
         )
     if args.json:
         print_json(sweep)
@@ -331,6 +333,14 @@ def add_parsers(subparsers) -> None:
     add_threads(sweep)
     sweep.add_argument("--out", type=Path, default=Path("sweep_results"))
     sweep.add_argument("--resume", action="store_true", help="keep finished trials of each value")
+    sweep.add_argument(
+        "--until-below",
+        type=float,
+        default=None,
+        metavar="RATE",
+        help="stop after the first value whose total success is below RATE (its breaking point); "
+        "give the values from the mildest out",
+    )
     sweep.add_argument(
         "--record", action="store_true", help="also write every trial as an episode file (OUT/NAME_VALUE/trials/)"
     )

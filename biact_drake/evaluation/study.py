@@ -17,18 +17,20 @@ Kinds: ``paper`` (total success per object, one column per file, the paper's Bi-
 columns beside them), ``stages`` (one file's success per object and stage), ``seeds`` (groups of
 files joined by commas, a variant's training seeds each: their values and mean per object),
 ``bench``, ``hw``, ``equality`` (the benchmarks' and the backend check's files), ``shifts``
-(sweep points per variant) and ``grips`` (grip_by_feel's grips by feel and by one angle).
+(sweep points per variant), ``breaking`` (each variant's breaking point per factor, from
+``sweep --until-below`` runs gathered by ``--breaking``) and ``grips`` (grip_by_feel's grips by
+feel and by one angle, measured by :mod:`biact_drake.evaluation.grips`).
 """
 
 from __future__ import annotations
 
 import json
 import re
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
 from biact_drake.autonomy.config import ExecutionConfig
@@ -73,7 +75,8 @@ def summary_record(payload: dict, *, source: str = "measured") -> dict:
     keep += ("max_current_ratio", "min_joint_margin_rad", "mean_duration_s", "undone", "stopped_done")
     keep += ("stopped_broken", "wall_seconds", "trials_per_minute", "failed_trials")
     record.update({key: summary[key] for key in keep if key in summary})
-    if record["eval_seed_set"] is None and seeds:  # an evaluation before meta recorded the set
+    # An evaluation before meta recorded the set (not the oracle's: its seeds are the episodes').
+    if record["eval_seed_set"] is None and seeds and seeds[0] >= EVAL_SEED_BASE:
         record["eval_seed_set"] = (seeds[0] - EVAL_SEED_BASE) // 100000
     return record
 
@@ -260,6 +263,91 @@ def shifts_table(record: dict) -> str:
     return "\n".join(lines)
 
 
+def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str) -> dict:
+    """The breaking-points file of several variants' sweeps: ``sweeps`` maps each variant's label to
+    its ``sweep --until-below`` directories, one per factor (and direction), the same factors in the
+    same order for every variant. Per sweep: the factor, the values asked, the points run (success
+    per stage and object), the breaking point, and the trials' seeds and code revision."""
+    variants, thresholds = {}, set()
+    for label, directories in sweeps.items():
+        policy, rows = None, []
+        for directory in map(Path, directories):
+            sweep = json.loads((directory / "sweep.json").read_text())
+            if "until_below" not in sweep:
+                raise ValueError(f"{directory}: not a breaking-point sweep (run it with --until-below)")
+            thresholds.add(sweep["until_below"])
+            policy = policy or sweep["policy"]
+            if sweep["policy"] != policy:
+                raise ValueError(f"{directory}: policy {sweep['policy']}, but {label}'s others ran {policy}")
+            first = summary_record(
+                json.loads(
+                    (directory / f"{sweep['factor']}_{sweep['values'][0]['value']:g}" / "results.json").read_text()
+                )
+            )
+            points = [
+                {key: row[key] for key in ("value", "trials", "success", "success_by_object")}
+                for row in sweep["values"]
+            ]
+            rows.append(
+                {
+                    "factor": sweep["factor"],
+                    "label": sweep["label"],
+                    "values_asked": sweep["values_asked"],
+                    "breaking_point": sweep["breaking_point"],
+                    "objects": list(first["trials_by_object"]),
+                    **{key: first[key] for key in ("task", "mode", "eval_seed_set", "trial_seeds", "git_revision")},
+                    "points": points,
+                }
+            )
+        variants[label] = {"policy": policy, "sweeps": rows}
+    if len(thresholds) != 1:
+        raise ValueError(f"the sweeps stop at different rates ({sorted(thresholds)}): one threshold per file")
+    factors = {label: [row["factor"] for row in v["sweeps"]] for label, v in variants.items()}
+    if len({tuple(f) for f in factors.values()}) != 1:
+        raise ValueError(f"the variants must sweep the same factors in the same order: {factors}")
+    return {"threshold": thresholds.pop(), "note": note, "variants": variants}
+
+
+def breaking_table(record: dict) -> str:
+    """A breaking-points file: per sweep the values asked and, per variant, the first value whose
+    total success fell below the threshold (with that success), or how far it held."""
+    variants = list(record["variants"])
+    threshold = _percent(record["threshold"])
+    lines = ["| factor | values | " + " | ".join(variants) + " |", "|" + "---|" * (2 + len(variants))]
+    for k, first in enumerate(record["variants"][variants[0]]["sweeps"]):
+        cells = []
+        for variant in variants:
+            sweep = record["variants"][variant]["sweeps"][k]
+            point = sweep["breaking_point"]
+            if point is None:
+                cells.append(f"held to {sweep['points'][-1]['value']:g}")
+            else:
+                below = next(p for p in sweep["points"] if p["value"] == point)
+                cells.append(f"**{point:g}** ({_percent(below['success']['total'])})")
+        values = ", ".join(f"{v:g}" for v in first["values_asked"])
+        lines.append(f"| {first['label']} | {values} | " + " | ".join(cells) + " |")
+    trials = sorted({p["trials"] for v in record["variants"].values() for s in v["sweeps"] for p in s["points"]})
+    lines += [
+        "",
+        f"Breaking point: the first value, from the mildest out, at which total success falls below "
+        f"{threshold} % (in brackets); {'/'.join(map(str, trials))} trials per value; {record['note']}.",
+    ]
+    return "\n".join(lines)
+
+
+def shift_points(record: dict) -> dict:
+    """A breaking-points file as a shifts file's points (factor, value, trials, success per variant),
+    for the figure; a shifts file as it is."""
+    if "threshold" not in record:
+        return record
+    return {
+        "variants": {
+            label: [{"factor": s["factor"], **p} for s in variant["sweeps"] for p in s["points"]]
+            for label, variant in record["variants"].items()
+        }
+    }
+
+
 def grips_table(record: dict) -> str:
     """grip_by_feel's grips (``measure_grips``): total success (%) per grip and member, with the
     range of the pads' peak squeeze over the trials."""
@@ -293,6 +381,7 @@ KINDS = {
     "equality": lambda records: equality_table(*records),
     "shifts": lambda records: shifts_table(*records),
     "grips": lambda records: grips_table(*records),
+    "breaking": lambda records: breaking_table(*records),
 }
 
 
@@ -321,6 +410,7 @@ def plot_shifts(record: dict, path: str | Path) -> Path:
     factor, every variant on each (with its value 0 point where the file gives one)."""
     from matplotlib.figure import Figure
 
+    record = shift_points(record)
     variants = list(record["variants"])
     factors = list(dict.fromkeys(point["factor"] for point in record["variants"][variants[0]]))
     columns = min(3, len(factors))
@@ -346,69 +436,31 @@ def plot_shifts(record: dict, path: str | Path) -> Path:
     return path
 
 
-def measure_grips(seeds: Sequence[int], squeezes: Sequence[float] | None = None, config=None) -> dict:
-    """grip_by_feel's demonstrator, gripping by feel, and the fixed-angle baseline at each of
-    ``squeezes`` (m past the surface; default BASELINE_SQUEEZES), on every member, one scripted
-    demonstration per seed: per grip and member the success of each stage and the pads' peak
-    squeeze (N, held CRUSH_HOLD s: ``peak_squeeze``). A summary record for the docs."""
-    from biact_drake.station.config import StationConfig
-    from biact_drake.tasks.demonstration import run_scripted_demonstration
-    from biact_drake.tasks.grip_by_feel import (
-        BASELINE_SQUEEZES,
-        CRUSH_FORCE,
-        MEMBERS,
-        STAGES,
-        make_fixed_angle_plan,
-        peak_squeeze,
-    )
-
-    config = config or StationConfig()
-    squeezes = BASELINE_SQUEEZES if squeezes is None else squeezes
-    home = np.asarray(config.initial_positions, dtype=float)
-    grips = {"by feel": None, **{f"one angle, {1000 * s:g} mm": s for s in squeezes}}
-    rows = []
-    for grip, squeeze in grips.items():
-        for name in MEMBERS:
-            runs = []
-            for seed in seeds:
-                plan = None if squeeze is None else make_fixed_angle_plan(name, seed, home, squeeze)
-                demo = run_scripted_demonstration("grip_by_feel", name, seed, config, plan=plan)
-                runs.append((demo.stages, peak_squeeze(demo.times, demo.signals["follower_contact_torque"][:, -1])))
-            rows.append(
-                {
-                    "grip": grip,
-                    "object": name,
-                    "trials": len(runs),
-                    "success": {stage: float(np.mean([s[stage] for s, _ in runs])) for stage in STAGES},
-                    "total": float(np.mean([all(s.values()) for s, _ in runs])),
-                    "peak_squeeze_n": [float(min(p for _, p in runs)), float(max(p for _, p in runs))],
-                }
-            )
-    return {"task": "grip_by_feel", "seeds": list(seeds), "crush_force_n": CRUSH_FORCE, "rows": rows}
-
-
-def write_grips(path: str | Path, seeds: Sequence[int]) -> Path:
-    """Measures grip_by_feel's grips (the demonstrator and the fixed-angle baseline) on ``seeds``
-    and writes their summary file (with the code's revision)."""
-    from biact_drake.policy.checkpoint import git_revision
-
-    record = {**measure_grips(seeds), "git_revision": git_revision()}
-    record["command"] = f"python -m biact_drake.evaluation.study --grips {path} {seeds[0]} {len(seeds)}"
-    path = Path(path)
-    path.write_text(json.dumps(record, indent=1) + "\n")
-    return path
-
-
 def main(args: Sequence[str]) -> int:
     """``python -m biact_drake.evaluation.study DOC.md ...`` regenerates the docs' tables;
-    ``... --plot-shifts SHIFTS.json PNG`` draws a shifts file; ``... --grips OUT.json FIRST N``
-    measures grip_by_feel's grips on N seeds from FIRST."""
+    ``... --plot-shifts SHIFTS.json PNG`` draws a shifts (or breaking-points) file; ``... --grips
+    OUT.json FIRST N`` measures grip_by_feel's grips on N seeds from FIRST; ``... --breaking OUT.json
+    NOTE LABEL=DIR,DIR... LABEL=DIR,DIR...`` gathers each variant's breaking-point sweeps into one file."""
     if args[:1] == ["--grips"]:
         if len(args) != 4 or not (args[2].isdigit() and args[3].isdigit()):
             print("usage: python -m biact_drake.evaluation.study --grips OUT.json FIRST_SEED COUNT", file=sys.stderr)
             return 2
+        from biact_drake.evaluation.grips import write_grips
+
         first, count = int(args[2]), int(args[3])
         print(f"wrote {write_grips(args[1], list(range(first, first + count)))}")
+        return 0
+    if args[:1] == ["--breaking"]:
+        if len(args) < 4 or not all("=" in a for a in args[3:]):
+            print(
+                "usage: python -m biact_drake.evaluation.study --breaking OUT.json NOTE LABEL=DIR,DIR...",
+                file=sys.stderr,
+            )
+            return 2
+        sweeps = {label: dirs.split(",") for label, _, dirs in (a.partition("=") for a in args[3:])}
+        record = {**breaking_record(sweeps, args[2]), "command": shlex.join(["python", "-m", __spec__.name, *args])}
+        Path(args[1]).write_text(json.dumps(record, indent=1) + "\n")
+        print(f"wrote {args[1]}")
         return 0
     if args[:1] == ["--plot-shifts"]:
         if len(args) != 3:

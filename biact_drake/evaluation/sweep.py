@@ -20,6 +20,11 @@ delay):
 Every value runs the same trials (the same seeds) through :func:`biact_drake.evaluate.run_evaluation`
 into ``OUT/<factor>_<value>/``; the sweep writes ``sweep.json``, ``sweep.csv``, ``sweep.md`` and
 ``sweep.png`` (success per stage against the value) in ``OUT``.
+
+A breaking-point sweep (``until_below``) runs the values in the order given, from the mildest out,
+and stops after the first whose total success falls below that rate: that value is the factor's
+breaking point (``breaking_point`` in ``sweep.json``; None when every value held). On
+pick-and-place the total is the place stage (a place needs the move and the pick).
 """
 
 from __future__ import annotations
@@ -123,10 +128,16 @@ def run_sweep(
     resume: bool = False,
     record: bool = False,
     on_result: Callable | None = None,
+    until_below: float | None = None,
+    seed: int | None = None,
 ) -> dict:
     """Runs the jobs at every value of the factor; writes the per-value results and the sweep's
     files. With ``record`` every trial is also written as an episode file, under its value's
-    directory (``trials/``), to be watched with ``biact-drake replay``."""
+    directory (``trials/``), to be watched with ``biact-drake replay``. With ``until_below`` the
+    sweep stops after the first value whose total success is below it (the breaking point).
+    ``seed`` (the evaluation seed set the jobs were planned from) goes into each value's results."""
+    if until_below is not None and not 0.0 < until_below <= 1.0:
+        raise UserError(f"--until-below must be a success rate in (0, 1], got {until_below:g}")
     out = Path(out)
     rows = []
     for value in values:
@@ -140,11 +151,22 @@ def run_sweep(
         from biact_drake.evaluation.reports import run_meta, write_results
 
         summary = summarize_trials(results, wall)
-        write_results(directory, results, summary, run_meta(varied, label=f"{name} = {value:g}"))
+        write_results(directory, results, summary, run_meta(varied, label=f"{name} = {value:g}", seed=seed))
         rows.append({"value": value, **summary})
+        if until_below is not None and summary["success"]["total"] < until_below:
+            break
     sweep = {"factor": name, "label": FACTORS[name], "policy": setup.policy, "task": setup.task, "values": rows}
+    if until_below is not None:
+        sweep["until_below"] = until_below
+        sweep["values_asked"] = list(values)
+        sweep["breaking_point"] = breaking_point(rows, until_below)
     write_sweep(out, sweep)
     return sweep
+
+
+def breaking_point(rows: Sequence[dict], rate: float) -> float | None:
+    """The first value (in the sweep's order) whose total success is below ``rate``; None if none is."""
+    return next((row["value"] for row in rows if row["success"]["total"] < rate), None)
 
 
 def write_sweep(out: Path, sweep: dict) -> None:
@@ -173,6 +195,13 @@ def write_sweep(out: Path, sweep: dict) -> None:
     for row in sweep["values"]:
         cells = " | ".join(f"{100 * row['success'][s]:.0f}" for s in stages)
         lines.append(f"| {row['value']:g} | {row['trials']} | {cells} |")
+    if "until_below" in sweep:
+        point = sweep["breaking_point"]
+        lines += [
+            "",
+            f"Breaking point (total success below {100 * sweep['until_below']:g} %): "
+            + (f"{point:g}" if point is not None else "none of " + ", ".join(f"{v:g}" for v in sweep["values_asked"])),
+        ]
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
     sweep_figure(sweep).savefig(out / "sweep.png", dpi=100)
 

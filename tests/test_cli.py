@@ -188,9 +188,11 @@ def test_collect_plans_random_object_colors_on_request(monkeypatch, tmp_path):
     monkeypatch.setattr(collect_module, "plan_collection", plan_and_stop)
     for coloring in ("own", "random"):
         assert cli.main(["collect", "--out", str(tmp_path), "--episodes", "2", "--object-colors", coloring]) == 2
-    own, random = planned
+    assert cli.main(["collect", "--out", str(tmp_path), "--episodes", "2", "--stand-spread", "0.03"]) == 2
+    own, random, spread = planned
     assert [job.object_color for job in own] == [None, None]
     assert all(job.object_color is not None for job in random)
+    assert [job.stand_offset for job in own] == [(0.0, 0.0)] * 2 and all(any(job.stand_offset) for job in spread)
 
 
 def test_the_threads_flag_is_read_on_eval_sweep_and_select(tmp_path):

@@ -252,3 +252,46 @@ def test_training_refuses_a_folder_that_mixes_tasks_or_image_sizes(collection, t
     write_episode(sizes / jobs[1].path.name, small)
     with pytest.raises(MixedEpisodesError, match="mix image_size"):
         describe_episodes(sorted(sizes.glob("*.hdf5")))
+
+
+def test_a_stand_spread_moves_each_demonstrations_stand_and_the_oracle_redoes_it_there(collection, tmp_path):
+    """``stand_spread``: each episode's stand (with the object on it and the operator's approach)
+    moved by an offset from the seed and index, within the disc; the demonstration still places
+    the object, the file records the offset, and the replay scene and the oracle put the stand
+    where it was (the oracle misses an object 4 cm off where it grasps: test_sweep)."""
+    from biact_drake import evaluation as ev
+    from biact_drake.data.collect import CollectionMismatchError, plan_collection
+    from biact_drake.data.replay import scene_for_episode
+    from biact_drake.station.builders import MakeBilateralStation
+    from biact_drake.tasks.pick_place import STAND_XY
+
+    out, jobs, _ = collection
+    plan = plan_collection("pick_place", ["foam_ball"], 8, tmp_path, stand_spread=0.04)
+    offsets = np.array([job.stand_offset for job in plan])
+    assert len({tuple(o) for o in offsets}) == 8 and np.linalg.norm(offsets, axis=1).max() <= 0.04
+    assert [
+        job.stand_offset for job in plan_collection("pick_place", ["foam_ball"], 8, tmp_path, stand_spread=0.04)
+    ] == [job.stand_offset for job in plan]
+    assert all(job.stand_offset == (0.0, 0.0) for job in jobs)
+    with pytest.raises(CollectionMismatchError, match=r"stand_offset is \[0\.0, 0\.0\], this job's"):
+        list(collect([dc.replace(plan[0], path=jobs[1].path, seed=jobs[1].seed)], StationConfig(), CAMERAS))
+    with pytest.raises(ValueError, match="the drawer task's stand does not move"):
+        plan_collection("drawer", ["foam_ball"], 1, tmp_path, stand_spread=0.01)
+    with pytest.raises(ValueError, match=r"--stand-spread must be in \[0, 0.05\]"):
+        plan_collection("pick_place", ["foam_ball"], 1, tmp_path, stand_spread=0.5)
+
+    far = max(plan, key=lambda job: np.linalg.norm(job.stand_offset))  # 3-4 cm from the task's place
+    assert np.linalg.norm(far.stand_offset) > 0.025
+    (summary,) = collect([far], StationConfig(), CameraConfig(height=48, width=64))
+    assert all(summary.stages.values()), summary.stages
+    episode = read_episode(far.path, images=False)
+    assert list(episode.attrs["stand_offset"]) == list(far.stand_offset)
+    station = MakeBilateralStation(StationConfig(), scene=scene_for_episode(episode.attrs))
+    plant = station.GetSubsystemByName("plant")
+    context = plant.CreateDefaultContext()
+    stand = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("stand")).translation()
+    np.testing.assert_allclose(stand[:2], STAND_XY + far.stand_offset, atol=1e-9)
+
+    setup = ev.EvalSetup(policy=f"replay:{tmp_path}", task="pick_place")
+    (result,) = ev.run_trials(setup, ev.plan_replay(tmp_path, "pick_place"))
+    assert result.total, result.stages

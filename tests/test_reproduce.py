@@ -74,6 +74,10 @@ def test_the_grasp_opening_and_object_colors_reach_the_collection(tmp_path):
     painted = ReproducePlan(out=tmp_path, tasks=("pick_place",), episodes=1, object_colors="random")
     (collect,) = [stage for stage in plan_stages(painted) if stage.kind == "collect"]
     assert collect.command[collect.command.index("--object-colors") + 1] == "random"
+    assert collect.command[collect.command.index("--stand-spread") + 1] == "0"
+    spread = ReproducePlan(out=tmp_path, tasks=("pick_place",), episodes=1, stand_spread=0.03)
+    (collect,) = [stage for stage in plan_stages(spread) if stage.kind == "collect"]
+    assert collect.command[collect.command.index("--stand-spread") + 1] == "0.03"
 
 
 def test_force_noise_in_the_plan_config_applies_to_bi_act_only(tmp_path):

@@ -266,6 +266,17 @@ def add_object_colors(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_stand_spread(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--stand-spread",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="move each demonstration's stand (and the object on it) by an offset drawn from a disc of "
+        "this radius, m (default 0: where the task puts it)",
+    )
+
+
 # Numeric flags checked before any command runs: one line naming the flag, never a traceback.
 POSITIVE_FLAGS = (
     "duration",

@@ -10,6 +10,7 @@ from biact_drake.cli.common import (
     add_grasp_opening,
     add_job_arguments,
     add_object_colors,
+    add_stand_spread,
     cameras_of_size,
     parse_image_size,
     print_json,
@@ -34,7 +35,14 @@ def cmd_collect(args: argparse.Namespace) -> int:
     objects = list(task.default_objects) if args.objects is None else task.objects_to_evaluate(args.objects)
     try:
         jobs = plan_collection(
-            args.task, objects, args.episodes, args.out, args.seed, args.grasp_opening, args.object_colors
+            args.task,
+            objects,
+            args.episodes,
+            args.out,
+            args.seed,
+            args.grasp_opening,
+            args.object_colors,
+            args.stand_spread,
         )
     except ValueError as error:
         print(f"biact-drake collect: {error}", file=sys.stderr)
@@ -108,6 +116,7 @@ def add_parsers(subparsers) -> None:
     collect.add_argument("--seed", type=int, default=0)
     add_grasp_opening(collect)
     add_object_colors(collect)
+    add_stand_spread(collect)
     collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     collect.add_argument("--json", action="store_true")
     collect.set_defaults(func=cmd_collect)

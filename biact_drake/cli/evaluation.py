@@ -13,6 +13,7 @@ from biact_drake.cli.common import (
     add_job_arguments,
     add_object_color,
     add_object_colors,
+    add_stand_spread,
     add_stop_after,
     add_threads,
     csv_list,
@@ -248,6 +249,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         grasp_opening=args.grasp_opening,
         object_colors=args.object_colors,
+        stand_spread=args.stand_spread,
         trials=trials,
         objects=objects,
         steps=args.steps,
@@ -395,6 +397,7 @@ def add_parsers(subparsers) -> None:
     repro.add_argument("--episodes", type=int, default=50, help="demonstrations per task (default: 50)")
     add_grasp_opening(repro)
     add_object_colors(repro)
+    add_stand_spread(repro)
     repro.add_argument(
         "--trials", type=int, default=10, help="pick-and-place (and grip_by_feel) trials per object (default: 10)"
     )

@@ -11,6 +11,11 @@ With ``object_colors="random"`` each episode's object is painted, in the cameras
 colour drawn from the collection seed and the episode index (each channel uniform in
 :data:`RANDOM_COLOR_RANGE`; recorded as the episode's ``object_color``), so that a policy trained
 on them cannot tell the objects apart, or place its grasp, by their colour or brightness.
+
+With a ``stand_spread`` of R metres each episode's stand, with the object on it and the
+operator's approach, is moved by an offset drawn uniformly from the disc of radius R (from the
+collection seed and the episode index; recorded as ``stand_offset``): demonstrations that start
+from other places, for a policy that has to find the object rather than remember where it was.
 """
 
 from __future__ import annotations
@@ -43,6 +48,8 @@ from biact_drake.tasks.pick_place import STAGES, check_grasp_opening
 OBJECT_COLORINGS = ("own", "random")
 # Each channel of a random object colour (R, G, B) is drawn uniformly from this range.
 RANDOM_COLOR_RANGE = (0.1, 1.0)
+# The largest stand spread a collection takes (m): the arm's reach about the stand.
+MAX_STAND_SPREAD = 0.05
 
 
 @dc.dataclass(frozen=True)
@@ -54,6 +61,7 @@ class EpisodeJob:
     path: Path
     grasp_opening: str = "fitted"  # how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS)
     object_color: tuple[float, float, float] | None = None  # painted in the images; None: the object's own
+    stand_offset: tuple[float, float] = (0.0, 0.0)  # m, world x and y: where the stand is moved
 
 
 @dc.dataclass
@@ -81,21 +89,35 @@ def plan_collection(
     seed: int = 0,
     grasp_opening: str = "fitted",
     object_colors: str = "own",
+    stand_spread: float = 0.0,
 ) -> list[EpisodeJob]:
-    get_task(task)
+    spec = get_task(task)
     check_objects(objects)
     check_grasp_opening(grasp_opening)
     if object_colors not in OBJECT_COLORINGS:
         raise ValueError(f"--object-colors must be one of {', '.join(OBJECT_COLORINGS)}, got {object_colors!r}")
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    if not (np.isfinite(stand_spread) and 0.0 <= stand_spread <= MAX_STAND_SPREAD):
+        raise ValueError(f"--stand-spread must be in [0, {MAX_STAND_SPREAD}] m, got {stand_spread}")
+    if stand_spread and not spec.moves_stand:
+        raise ValueError(f"--stand-spread: the {task} task's stand does not move")
     jobs = []
     for i in range(episodes):
         name = objects[i % len(objects)]
         path = Path(out) / f"episode_{i:03d}_{name}.hdf5"
         color = random_object_color(seed, i) if object_colors == "random" else None
-        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening, color))
+        offset = random_stand_offset(seed, i, stand_spread) if stand_spread else (0.0, 0.0)
+        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening, color, offset))
     return jobs
+
+
+def random_stand_offset(seed: int, index: int, spread: float) -> tuple[float, float]:
+    """Where episode ``index`` of a collection with ``seed`` moves its stand: uniform in the disc of
+    radius ``spread`` (m), rounded to 0.1 mm so that it reads back from the episode file exactly."""
+    rng = np.random.default_rng([seed, index, 1])  # apart from the colour's draws
+    radius, angle = spread * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
+    return (round(float(radius * np.cos(angle)), 4), round(float(radius * np.sin(angle)), 4))
 
 
 def random_object_color(seed: int, index: int) -> tuple[float, float, float]:
@@ -117,6 +139,7 @@ def job_attributes(job: EpisodeJob, config: StationConfig, cameras: CameraConfig
         "seed": job.seed,
         "grasp_opening": job.grasp_opening,
         "object_color": OWN_COLOR if job.object_color is None else list(job.object_color),
+        "stand_offset": list(job.stand_offset),
         "record_rate_hz": recorder.record_rate_hz,
         "force_filter_cutoff_hz": recorder.force_filter_cutoff_hz,
         "station_config": yaml_dump_typed(config),
@@ -177,6 +200,7 @@ def _record(args: tuple[EpisodeJob, StationConfig, CameraConfig, RecorderConfig]
         recorder=recorder,
         grasp_opening=job.grasp_opening,
         object_color=job.object_color,
+        stand_offset=job.stand_offset,
     )
     write_episode(job.path, demo.episode)
     return EpisodeSummary(

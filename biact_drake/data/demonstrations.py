@@ -34,14 +34,15 @@ def run_demonstration(
     plan: GraspPlan | None = None,
     grasp_opening: str = "fitted",
     object_color: Sequence[float] | None = None,
+    stand_offset: Sequence[float] | None = None,
 ) -> RecordedDemonstration:
     """One scripted demonstration of ``task``, judged from the simulator's state (see
     :func:`~biact_drake.tasks.demonstration.run_scripted_demonstration` for the arguments).
 
     With ``record``, the demonstration is also recorded with both cameras (``cameras``, the
     paper's 360×640 by default) and returned as ``.episode``, whose attributes carry the task,
-    object, seed, duration, the grasp opening, the object's colour and ``success_<stage>`` of each
-    stage.
+    object, seed, duration, the grasp opening, the object's colour, the stand's offset and
+    ``success_<stage>`` of each stage.
     """
     config = config or StationConfig()
     if record and cameras is None:
@@ -61,12 +62,14 @@ def run_demonstration(
         plan=plan,
         grasp_opening=grasp_opening,
         object_color=object_color,
+        stand_offset=stand_offset,
     )
     episode = None
     if record:
         attrs = {"task": task, "object": demo.object_name, "seed": seed, "duration_s": demo.duration}
         attrs["grasp_opening"] = grasp_opening
         attrs["object_color"] = OWN_COLOR if object_color is None else [float(c) for c in object_color]
+        attrs["stand_offset"] = [0.0, 0.0] if stand_offset is None else [float(v) for v in stand_offset]
         attrs.update({f"success_{stage}": ok for stage, ok in demo.stages.items()})
         episode = demo.added.episode(attrs)
     return RecordedDemonstration(**{f.name: getattr(demo, f.name) for f in dc.fields(demo)}, episode=episode)

@@ -54,13 +54,21 @@ CONTACT_TORQUE = "sim/contact_torque"
 # (otherwise the R, G, B it was painted).
 OWN_COLOR = "own"
 # What an optional attribute means in an episode recorded before the attribute existed.
-ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted", "object_color": OWN_COLOR}
+ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted", "object_color": OWN_COLOR, "stand_offset": [0.0, 0.0]}
 # Config attributes compared as configs: attribute -> (schema, fields not compared). Meshcat's
 # view changes nothing recorded.
 _COMPARED_AS_CONFIGS = {
     "station_config": (StationConfig, ("view_position", "view_target")),
     "camera_config": (CameraConfig, ()),
 }
+
+
+def episode_stand_offset(attrs: dict) -> tuple[float, float]:
+    """Where the episode's stand was moved (m, world x, y; (0, 0) in a file from before the stand moved)."""
+    offset = np.asarray(plain_attribute(attrs.get("stand_offset", [0.0, 0.0])), dtype=float)
+    if offset.shape != (2,) or not np.all(np.isfinite(offset)):
+        raise EpisodeFormatError(f"the episode's stand_offset must be two finite numbers, got {offset.tolist()}")
+    return float(offset[0]), float(offset[1])
 
 
 def plain_attribute(value):

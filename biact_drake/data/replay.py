@@ -17,7 +17,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from biact_drake.core.config import CAMERA_NAMES, JOINT_NAMES
 from biact_drake.core.errors import UserError
-from biact_drake.data.episodes import NO_OBJECT, Episode
+from biact_drake.data.episodes import NO_OBJECT, Episode, episode_stand_offset
 from biact_drake.station.builders import frame_meshcat
 from biact_drake.station.config import StationConfig, load_station_config
 from biact_drake.station.plant import ARM_ROLES, FOLLOWER, AddStationPlant, SceneHook
@@ -39,10 +39,11 @@ def episode_object(attrs: dict) -> str | None:
 
 
 def scene_for_episode(attrs: dict) -> SceneHook | None:
-    """The scene hook the episode was recorded in, from its ``task`` and ``object`` attributes."""
+    """The scene hook the episode was recorded in, from its ``task``, ``object`` and
+    ``stand_offset`` attributes."""
     from biact_drake.tasks import scene_for
 
-    return scene_for(str(attrs["task"]), episode_object(attrs))
+    return scene_for(str(attrs["task"]), episode_object(attrs), stand_offset=episode_stand_offset(attrs))
 
 
 def station_config_for_episode(attrs: dict) -> StationConfig:

@@ -60,6 +60,7 @@ class ReproducePlan:
     episodes: int = 50
     grasp_opening: str = "fitted"  # how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS)
     object_colors: str = "own"  # the objects' colour in the demonstrations' images (collect.OBJECT_COLORINGS)
+    stand_spread: float = 0.0  # m: the demonstrations' stands moved within a disc of this radius
     trials: dict[str, int] = dc.field(default_factory=lambda: {"pick_place": 10, "drawer": 5})
     objects: dict[str, list[str]] | None = None  # task -> evaluated objects (default: nine / the drawer's)
     steps: int | None = None  # override the config's training steps
@@ -197,6 +198,7 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
             data,
             grasp_opening=plan.grasp_opening,
             object_colors=plan.object_colors,
+            stand_spread=plan.stand_spread,
         )
 
         def collected(jobs=jobs):
@@ -205,7 +207,8 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
 
         command = _cli("collect", "--task", task, "--episodes", str(plan.episodes), "--out", str(data))
         command += ["--workers", str(plan.workers), "--camera-size", size]
-        command += ["--grasp-opening", plan.grasp_opening, "--object-colors", plan.object_colors, "--json"]
+        command += ["--grasp-opening", plan.grasp_opening, "--object-colors", plan.object_colors]
+        command += ["--stand-spread", f"{plan.stand_spread:g}", "--json"]
         stages.append(Stage("collect", f"collect {task}", command, collected, logs / f"collect_{task}.log"))
     for task in plan.tasks:
         for variant, seed in plan.runs(task):

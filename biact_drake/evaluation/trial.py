@@ -32,7 +32,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from biact_drake.autonomy.station import MakeAutonomousStation
 from biact_drake.core.config import NUM_JOINTS, load_config
 from biact_drake.data.config import RecorderConfig
-from biact_drake.data.episodes import EPISODE_SUFFIX, read_episode, write_episode
+from biact_drake.data.episodes import EPISODE_SUFFIX, episode_stand_offset, read_episode, write_episode
 from biact_drake.evaluation.planning import TrialJob
 from biact_drake.evaluation.setup import EvalSetup, check_cameras, load_policy
 from biact_drake.station.config import CameraConfig
@@ -171,6 +171,10 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
     record = setup.record_dir is not None
 
     perturbation = setup.perturbation
+    if demonstration is not None and any(offset := episode_stand_offset(demonstration.attrs)):
+        # The oracle redoes the episode where it was recorded: its stand moved, the object with it.
+        moved = [a + b for a, b in zip(perturbation.object_offset, offset, strict=True)]
+        perturbation = dc.replace(perturbation, object_offset=moved)
     pose = task.object_pose(job.object_name, job.seed, config.initial_positions)
     scene, scene_forces = trial_scene(task, job, pose, perturbation)
     builder = DiagramBuilder()

@@ -50,6 +50,9 @@ class Task:
     # Whether the judge reads the pads' squeeze (the follower's contact torques): grip_by_feel's
     # crush limits.
     judges_grip: bool = False
+    # Whether make_plan takes a ``stand_offset`` (the stand moved, the operator's approach with it)
+    # and make_scene a ``stand_xy``: collections with a stand spread (``collect --stand-spread``).
+    moves_stand: bool = False
 
     def objects_to_evaluate(self, text: str | None = None) -> list[str]:
         """The objects of ``--objects``: ``all`` (the task's all, by default the paper's nine),
@@ -112,6 +115,7 @@ TASKS: dict[str, Task] = {
         pick_place.make_pick_place_plan,
         pick_place.pick_place_scene,
         None,
+        moves_stand=True,
     ),
     "drawer": Task(
         "drawer",
@@ -136,6 +140,7 @@ TASKS: dict[str, Task] = {
         evaluated_objects=grip_by_feel.MEMBERS,
         all_objects=grip_by_feel.MEMBERS,
         judges_grip=True,
+        moves_stand=True,
     ),
 }
 
@@ -147,8 +152,9 @@ def get_task(name: str) -> Task:
         raise ValueError(f"unknown task {name!r}; the tasks are {', '.join(TASKS)}") from None
 
 
-def scene_for(task: str, object_name: str | None = None) -> SceneHook | None:
-    """The scene hook a recorded episode of ``task`` (with ``object_name``) was made in."""
+def scene_for(task: str, object_name: str | None = None, *, stand_offset=(0.0, 0.0)) -> SceneHook | None:
+    """The scene hook a recorded episode of ``task`` (with ``object_name``, its stand moved by
+    ``stand_offset``) was made in."""
     if task.startswith("teleop_"):  # recordings of the teleoperation scenarios
         from biact_drake.station.config import StationConfig
         from biact_drake.station.scenarios import make_scenario
@@ -159,6 +165,10 @@ def scene_for(task: str, object_name: str | None = None) -> SceneHook | None:
         if task == "pick_place":
             raise ValueError("the pick_place task needs an object name")
         object_name = spec.default_objects[0]
+    if any(stand_offset):
+        if not spec.moves_stand:
+            raise ValueError(f"the {task} task's stand does not move: it takes no stand offset")
+        return spec.make_scene(object_name, None, stand_xy=pick_place.STAND_XY + np.asarray(stand_offset))
     return spec.make_scene(object_name, None)
 
 

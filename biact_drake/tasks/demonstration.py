@@ -47,13 +47,16 @@ def run_scripted_demonstration(
     plan: GraspPlan | None = None,
     grasp_opening: str = "fitted",
     object_color: Sequence[float] | None = None,
+    stand_offset: Sequence[float] | None = None,
 ) -> Demonstration:
     """One scripted demonstration of ``task``, judged from the simulator's state.
 
     ``plan`` replaces the task's scripted plan for ``seed`` (e.g. one that over-opens the drawer);
     ``grasp_opening`` is how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS);
     ``cameras`` gives the station its two cameras, and ``object_color`` (R, G, B) paints the object
-    that colour in their images (None: its own). ``add_systems(builder, station)``, if given, adds
+    that colour in their images (None: its own). ``stand_offset`` (m, world x, y) moves the stand,
+    the object on it and the operator's approach (a task that :attr:`~biact_drake.tasks.Task.moves_stand`).
+    ``add_systems(builder, station)``, if given, adds
     the caller's systems beside the station (the station is the builder's system "station"); what
     it returns is the demonstration's ``added``.
     """
@@ -61,8 +64,15 @@ def run_scripted_demonstration(
     spec = get_task(task)
     object_name = object_name or spec.default_objects[0]
     home = np.asarray(config.initial_positions, dtype=float)
-    plan = plan or spec.make_plan(object_name, seed, home, grasp_opening=grasp_opening)
-    scene, scene_forces = spec.make_scene(object_name, plan.object_pose), spec.scene_forces
+    options = {}
+    if stand_offset is not None and any(stand_offset):
+        if not spec.moves_stand:
+            raise ValueError(f"the {task} task's stand does not move: it takes no stand offset")
+        options["stand_offset"] = tuple(float(v) for v in stand_offset)
+    plan = plan or spec.make_plan(object_name, seed, home, grasp_opening=grasp_opening, **options)
+    # The stand where the plan put it (only a task that moves its stand is asked to).
+    placed = {"stand_xy": plan.stand_xy} if spec.moves_stand and plan.stand_xy is not None else {}
+    scene, scene_forces = spec.make_scene(object_name, plan.object_pose, **placed), spec.scene_forces
     operator = ScriptedGraspOperator(plan)
     builder = DiagramBuilder()
     station = builder.AddNamedSystem(

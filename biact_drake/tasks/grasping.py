@@ -45,6 +45,7 @@ class GraspPlan:
     duration: float
     object_name: str = ""
     object_pose: RigidTransform | None = None  # where the object starts (jittered)
+    stand_xy: np.ndarray | None = None  # where its stand is (world x, y); None: the task's own place
 
 
 class ScriptedGraspOperator(LeafSystem):

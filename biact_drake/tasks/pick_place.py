@@ -91,11 +91,15 @@ def add_object_on_stand(
     set_default_object_pose(plant, object_name, X_WO)
 
 
-def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: str = "fitted") -> GraspPlan:
+def make_pick_place_plan(
+    object_name: str, seed: int, home, *, grasp_opening: str = "fitted", stand_offset=(0.0, 0.0)
+) -> GraspPlan:
     """A demonstration with human-like variation: timing, path, grip and object pose.
 
     ``grasp_opening`` is how the operator opens the gripper before the grasp (see
     :data:`GRASP_OPENINGS`); the object's pose, timing and path for a seed are the same either way.
+    ``stand_offset`` (m, world x and y) moves the stand and the object on it, and the operator's
+    approach, grasp and lift with them; the seed's draws are the same at any offset.
     """
     check_grasp_opening(grasp_opening)
     spec = OBJECTS[object_name]
@@ -114,7 +118,8 @@ def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: st
 
     jitter = rng.uniform(-0.002, 0.002, size=2)
     yaw = rng.uniform(-np.pi, np.pi)
-    object_xy = STAND_XY + jitter
+    stand_xy = STAND_XY + np.asarray(stand_offset, dtype=float)
+    object_xy = stand_xy + jitter
     object_pose = RigidTransform(RollPitchYaw(0, 0, yaw), [*object_xy, rest_height_on_stand(spec) + 0.001])
     grasp_z = rest_height_on_stand(spec) + grasp_offset(spec) + rng.uniform(-0.002, 0.003)
     release_z = max(spec.rest_height + grasp_offset(spec) + rng.uniform(0.005, 0.009), PAD_HALF_LENGTH + 0.004)
@@ -158,7 +163,7 @@ def make_pick_place_plan(object_name: str, seed: int, home, *, grasp_opening: st
         close_rate=closing_rate_for(gripper_open, spec.diameter),
         grip_torque=float(rng.uniform(0.06, 0.08)),
     )
-    return GraspPlan(arm, (grasp,), float(times[-1]), object_name, object_pose)
+    return GraspPlan(arm, (grasp,), float(times[-1]), object_name, object_pose, stand_xy)
 
 
 # How the scripted operator opens the gripper before a grasp:

@@ -14,7 +14,7 @@ os.environ.setdefault("BIACT_TEST_MODE", "1")
 # addopts) the tests that use one run on one worker, so it is built once, not once per worker.
 COSTLY_MODULE_FIXTURES = {
     "trained_demos", "lockstep_contact", "overfit_run", "installed", "exported", "local_cluster",
-    "free_run_logs", "contact_run", "browser",
+    "free_run_logs", "contact_run", "browser", "cracked_rigid_ball",
 }  # fmt: skip
 
 

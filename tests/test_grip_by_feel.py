@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from biact_drake.core.errors import UserError
-from biact_drake.station.config import StationConfig
+from biact_drake.data.demonstrations import run_demonstration
+from biact_drake.station.config import CameraConfig, StationConfig
 from biact_drake.tasks import get_task, grip_by_feel
 from biact_drake.tasks.demonstration import run_scripted_demonstration
 from biact_drake.tasks.objects import OBJECTS, PAPER_OBJECTS
@@ -79,14 +80,38 @@ def test_the_demonstrator_grips_the_softest_and_the_stiffest_by_feel(name):
     assert 3.0 < _peak_squeeze(demo) < grip_by_feel.CRUSH_FORCE
 
 
-def test_one_gripper_angle_drops_the_soft_ball_or_cracks_the_rigid_one():
+@pytest.fixture(scope="module")
+def cracked_rigid_ball():
+    """The baseline's deep grip on the rigid ball, recorded (tiny cameras: the oracle needs none)."""
+    return run_demonstration(
+        "grip_by_feel",
+        "ball_rigid",
+        3,
+        plan=grip_by_feel.make_fixed_angle_plan("ball_rigid", 3, HOME, 0.006),
+        record=True,
+        cameras=CameraConfig(height=32, width=48),
+    )
+
+
+def test_one_gripper_angle_drops_the_soft_ball_or_cracks_the_rigid_one(cracked_rigid_ball):
     """The baseline closes every ball to one angle: shallow, the soft ball slides out of the pads;
     deep enough to hold it, the same angle cracks the rigid ball (the docs' table has every depth)."""
     soft = run_scripted_demonstration(
         "grip_by_feel", "ball_very_soft", 3, plan=grip_by_feel.make_fixed_angle_plan("ball_very_soft", 3, HOME, 0.002)
     )
     assert soft.stages["intact"] and not soft.stages["place"], soft.stages
-    rigid = run_scripted_demonstration(
-        "grip_by_feel", "ball_rigid", 3, plan=grip_by_feel.make_fixed_angle_plan("ball_rigid", 3, HOME, 0.006)
-    )
+    rigid = cracked_rigid_ball
     assert not rigid.stages["intact"] and _peak_squeeze(rigid) > grip_by_feel.CRUSH_FORCE
+
+
+def test_a_trial_logs_the_squeeze_for_its_judge(cracked_rigid_ball, tmp_path):
+    """The oracle redoes the cracking grip in a trial: the trial logs the follower's contact torque
+    for the judge (which needs it: test_the_judge_needs_the_contact_torques), and the judge fails
+    ``intact``, and so every stage, as it did in the demonstration."""
+    from biact_drake import evaluation as ev
+    from biact_drake.data.episodes import write_episode
+
+    write_episode(tmp_path / "episode_000_ball_rigid.hdf5", cracked_rigid_ball.episode)
+    setup = ev.EvalSetup(policy=f"replay:{tmp_path}", task="grip_by_feel")
+    (result,) = ev.run_trials(setup, ev.plan_replay(tmp_path, "grip_by_feel"))
+    assert result.stages == {"pick": False, "move": False, "place": False, "intact": False}

@@ -46,6 +46,25 @@ def test_the_readme_and_the_front_page_stay_short():
     assert len((ROOT / "docs" / "results.md").read_text().splitlines()) <= 300
 
 
+def test_a_breaking_table_says_where_each_variant_broke_or_how_far_it_held():
+    from biact_drake.evaluation.study import breaking_table
+
+    def sweep(totals, point):
+        values = [0.5, 0.25, 0.1][: len(totals)]
+        points = [{"value": v, "trials": 25, "success": {"total": t}} for v, t in zip(values, totals, strict=True)]
+        return {"sweep": "light_down", "factor": "light", "label": "light intensity (× nominal)",
+                "values_asked": [0.5, 0.25, 0.1], "points": points, "breaking_point": point}  # fmt: skip
+
+    # A held every value asked; B stopped at its second.
+    record = {
+        "threshold": 0.9,
+        "note": "made up",
+        "variants": {"A": {"sweeps": [sweep([1.0, 0.92, 0.96], None)]}, "B": {"sweeps": [sweep([0.96, 0.88], 0.25)]}},
+    }
+    row = breaking_table(record).splitlines()[2]
+    assert row == "| light intensity (× nominal) [light_down] | 0.5, 0.25, 0.1 | held to 0.1 | **0.25** (88) |"
+
+
 def test_a_shifts_file_is_drawn_and_variants_with_other_points_are_refused(tmp_path):
     import copy
     import json

@@ -255,7 +255,7 @@ def test_a_breaking_point_sweep_writes_every_output_and_stops_at_the_first_value
     from biact_drake.evaluation.study import breaking_record, breaking_table, main, plot_shifts
 
     directory, _, _ = pick_place_collection
-    out = tmp_path / "sweep"
+    out = tmp_path / "object_x"
     args = ["sweep", "--policy", f"replay:{directory}", "--task", "pick_place", "--objects", "foam_ball"]
     args += ["--vary", "object_x=0,0.04,0.08", "--until-below", "0.9"]
     assert cli.main([*args, "--out", str(out), "--record", "--json"]) == 0
@@ -278,7 +278,8 @@ def test_a_breaking_point_sweep_writes_every_output_and_stops_at_the_first_value
     record = breaking_record({"A": [out], "B": [out]}, "the oracle, foam ball")
     sweep_a = record["variants"]["A"]["sweeps"][0]
     assert record["threshold"] == 0.9 and sweep_a["breaking_point"] == 0.04 and sweep_a["objects"] == ["foam_ball"]
-    assert sweep_a["eval_seed_set"] == 0 and len(sweep_a["points"]) == 2
+    # The oracle runs the episodes' own seeds: no evaluation seed set.
+    assert sweep_a["eval_seed_set"] is None and len(sweep_a["points"]) == 2
     table = breaking_table(record)
     assert "| object offset x (m) | 0, 0.04, 0.08 | **0.04** (0) | **0.04** (0) |" in table
     assert plot_shifts(record, tmp_path / "breaking.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

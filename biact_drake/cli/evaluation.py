@@ -96,7 +96,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
             setup, jobs, args.out, workers=args.workers, ray=args.ray, resume=args.resume, on_result=on_result
         )
     summary = ev.summarize_trials(results, wall)
-    paths = ev.write_results(args.out, results, summary, ev.run_meta(setup, label=args.label, seed=args.seed))
+    paths = ev.write_results(
+        args.out, results, summary, ev.run_meta(setup, label=args.label, seed=None if setup.is_replay else args.seed)
+    )
     summary["out"] = {kind: str(path) for kind, path in paths.items()}
     if args.json:
         print_json(summary)
@@ -182,7 +184,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             record=args.record,
             on_result=lambda result, new: progress.update(),
             until_below=args.until_below,
-            seed=args.seed,
+            seed=None if setup.is_replay else args.seed,  # the oracle runs the episodes' own seeds
         )
     if args.json:
         print_json(sweep)

@@ -116,7 +116,8 @@ def random_stand_offset(seed: int, index: int, spread: float) -> tuple[float, fl
     """Where episode ``index`` of a collection with ``seed`` moves its stand: uniform in the disc of
     radius ``spread`` (m), rounded to 0.1 mm so that it reads back from the episode file exactly."""
     rng = np.random.default_rng([seed, index, 1])  # apart from the colour's draws
-    radius, angle = spread * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
+    # 0.1 mm inside the rim: rounding each coordinate moves the point by at most 0.071 mm.
+    radius, angle = max(spread - 1e-4, 0.0) * np.sqrt(rng.uniform()), rng.uniform(-np.pi, np.pi)
     return (round(float(radius * np.cos(angle)), 4), round(float(radius * np.sin(angle)), 4))
 
 

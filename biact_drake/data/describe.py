@@ -53,6 +53,7 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
                     "seed": int(f.attrs["seed"]),
                     "grasp_opening": optional["grasp_opening"],
                     "object_color": optional["object_color"],
+                    "stand_offset": optional["stand_offset"],
                 }
             )
         if reference is None:

@@ -1,7 +1,7 @@
 """Replaying a recorded episode: its motion in Meshcat and its two camera streams as one video.
 
-The motion comes from ``/sim/plant_positions``: the episode's scene is rebuilt (from its ``task``
-and ``object`` attributes through :func:`biact_drake.tasks.scene_for`, and its stored station
+The motion comes from ``/sim/plant_positions``: the episode's scene is rebuilt (from its ``task``,
+``object`` and ``stand_offset`` attributes through :func:`biact_drake.tasks.scene_for`, and its stored station
 config), and the plant is posed sample by sample while Meshcat records an animation. Nothing is
 simulated again.
 """

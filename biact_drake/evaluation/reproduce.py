@@ -80,6 +80,10 @@ class ReproducePlan:
             raise UserError(f"--checkpoint must be best or last, got {self.checkpoint!r}")
         if self.episodes < 1 or self.workers < 1 or any(n < 1 for n in self.trials.values()):
             raise UserError("episodes, workers and trials must be >= 1")
+        from biact_drake.data.collect import MAX_STAND_SPREAD
+
+        if not 0.0 <= self.stand_spread <= MAX_STAND_SPREAD:
+            raise UserError(f"--stand-spread must be in [0, {MAX_STAND_SPREAD}] m, got {self.stand_spread}")
 
     def runs(self, task: str) -> list[tuple[str, int]]:
         """(variant, seed) of every training run of ``task``."""
@@ -191,6 +195,8 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
     for task in plan.tasks:
         spec = get_task(task)
         data = plan.out / "data" / task
+        # The spread moves only a stand that moves (the drawer's demonstrations stay as they are).
+        spread = plan.stand_spread if spec.moves_stand else 0.0
         jobs = plan_collection(
             task,
             list(spec.default_objects),
@@ -198,7 +204,7 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
             data,
             grasp_opening=plan.grasp_opening,
             object_colors=plan.object_colors,
-            stand_spread=plan.stand_spread,
+            stand_spread=spread,
         )
 
         def collected(jobs=jobs):
@@ -208,7 +214,7 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
         command = _cli("collect", "--task", task, "--episodes", str(plan.episodes), "--out", str(data))
         command += ["--workers", str(plan.workers), "--camera-size", size]
         command += ["--grasp-opening", plan.grasp_opening, "--object-colors", plan.object_colors]
-        command += ["--stand-spread", f"{plan.stand_spread:g}", "--json"]
+        command += ["--stand-spread", f"{spread:g}", "--json"]
         stages.append(Stage("collect", f"collect {task}", command, collected, logs / f"collect_{task}.log"))
     for task in plan.tasks:
         for variant, seed in plan.runs(task):
@@ -440,10 +446,12 @@ def _describe_demonstrations(data: Path) -> str | None:
         return None
     openings = sorted({episode["grasp_opening"] for episode in described["episodes"]})
     painted = sum(episode["object_color"] != OWN_COLOR for episode in described["episodes"])
+    spread = max(float(np.hypot(*episode["stand_offset"])) for episode in described["episodes"])
     return (
         f"Demonstrations: {len(described['episodes'])} episodes in {data} ({', '.join(described['objects'])}), "
         f"grasp opening {' and '.join(openings)}"
-        + (f", {painted} with the object painted a random colour." if painted else ".")
+        + (f", {painted} with the object painted a random colour" if painted else "")
+        + (f", the stand moved up to {1000 * spread:.0f} mm." if spread else ".")
     )
 
 

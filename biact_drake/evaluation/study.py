@@ -35,6 +35,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from biact_drake.autonomy.config import ExecutionConfig
 from biact_drake.evaluation.planning import EVAL_SEED_BASE
+from biact_drake.evaluation.sweep import value_dir
 
 SUMMARY_JSON = "summary.json"
 # The Bi-ACT paper's results (success %, total over the stages), Bi-ACT / w/o force.
@@ -267,7 +268,8 @@ def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str) -> dict:
     """The breaking-points file of several variants' sweeps: ``sweeps`` maps each variant's label to
     its ``sweep --until-below`` directories, one per factor (and direction), the same factors in the
     same order for every variant. Per sweep: the factor, the values asked, the points run (success
-    per stage and object), the breaking point, and the trials' seeds and code revision."""
+    per stage and object), the breaking point, and its first value's seeds and code revision (a
+    resumed sweep's values may have run on later commits: each value's results.json has its own)."""
     variants, thresholds = {}, set()
     for label, directories in sweeps.items():
         policy, rows = None, []
@@ -279,17 +281,15 @@ def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str) -> dict:
             policy = policy or sweep["policy"]
             if sweep["policy"] != policy:
                 raise ValueError(f"{directory}: policy {sweep['policy']}, but {label}'s others ran {policy}")
-            first = summary_record(
-                json.loads(
-                    (directory / f"{sweep['factor']}_{sweep['values'][0]['value']:g}" / "results.json").read_text()
-                )
-            )
+            first_value = value_dir(directory, sweep["factor"], sweep["values"][0]["value"])
+            first = summary_record(json.loads((first_value / "results.json").read_text()))
             points = [
                 {key: row[key] for key in ("value", "trials", "success", "success_by_object")}
                 for row in sweep["values"]
             ]
             rows.append(
                 {
+                    "sweep": directory.name,  # e.g. light_down and light_up: one factor, two directions
                     "factor": sweep["factor"],
                     "label": sweep["label"],
                     "values_asked": sweep["values_asked"],
@@ -302,9 +302,9 @@ def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str) -> dict:
         variants[label] = {"policy": policy, "sweeps": rows}
     if len(thresholds) != 1:
         raise ValueError(f"the sweeps stop at different rates ({sorted(thresholds)}): one threshold per file")
-    factors = {label: [row["factor"] for row in v["sweeps"]] for label, v in variants.items()}
-    if len({tuple(f) for f in factors.values()}) != 1:
-        raise ValueError(f"the variants must sweep the same factors in the same order: {factors}")
+    asked = {label: [(row["factor"], row["values_asked"]) for row in v["sweeps"]] for label, v in variants.items()}
+    if len({json.dumps(a) for a in asked.values()}) != 1:
+        raise ValueError(f"the variants must sweep the same factors and values in the same order: {asked}")
     return {"threshold": thresholds.pop(), "note": note, "variants": variants}
 
 
@@ -325,7 +325,8 @@ def breaking_table(record: dict) -> str:
                 below = next(p for p in sweep["points"] if p["value"] == point)
                 cells.append(f"**{point:g}** ({_percent(below['success']['total'])})")
         values = ", ".join(f"{v:g}" for v in first["values_asked"])
-        lines.append(f"| {first['label']} | {values} | " + " | ".join(cells) + " |")
+        name = first["label"] if first["sweep"] == first["factor"] else f"{first['label']} [{first['sweep']}]"
+        lines.append(f"| {name} | {values} | " + " | ".join(cells) + " |")
     trials = sorted({p["trials"] for v in record["variants"].values() for s in v["sweeps"] for p in s["points"]})
     lines += [
         "",
@@ -341,10 +342,11 @@ def shift_points(record: dict) -> dict:
     if "threshold" not in record:
         return record
     return {
+        "threshold": record["threshold"],
         "variants": {
             label: [{"factor": s["factor"], **p} for s in variant["sweeps"] for p in s["points"]]
             for label, variant in record["variants"].items()
-        }
+        },
     }
 
 
@@ -427,7 +429,7 @@ def plot_shifts(record: dict, path: str | Path) -> Path:
             ax.plot(*zip(*points, strict=True), "o-", label=variant)
         ax.set_xlabel(factor)
         ax.set_ylim(-5, 105)
-        ax.axhline(90, color="gray", lw=0.5, ls="--")
+        ax.axhline(100 * record.get("threshold", 0.9), color="gray", lw=0.5, ls="--")
     for ax in axes[::columns]:
         ax.set_ylabel("place success (%)")
     axes[0].legend()

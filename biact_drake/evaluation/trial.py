@@ -308,6 +308,8 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
             "seed": job.seed,
             "duration_s": duration,
             "held_steps": counts["held_steps"],
+            # Where the stand stood (an object offset moves it), for replay to rebuild the scene.
+            "stand_offset": [float(v) for v in perturbation.object_offset],
             **{f"success_{stage}": ok for stage, ok in stages.items()},
         }
         setup.record_dir.mkdir(parents=True, exist_ok=True)

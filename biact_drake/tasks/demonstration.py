@@ -68,6 +68,8 @@ def run_scripted_demonstration(
     if stand_offset is not None and any(stand_offset):
         if not spec.moves_stand:
             raise ValueError(f"the {task} task's stand does not move: it takes no stand offset")
+        if plan is not None:
+            raise ValueError("give the stand offset to the plan (make_plan's stand_offset), not beside a plan")
         options["stand_offset"] = tuple(float(v) for v in stand_offset)
     plan = plan or spec.make_plan(object_name, seed, home, grasp_opening=grasp_opening, **options)
     # The stand where the plan put it (only a task that moves its stand is asked to).

@@ -10,11 +10,13 @@
 # both variants' finished sweeps are gathered into OUT_DIR/breaking_shipped_pair.json (the
 # `breaking` table kind's file; `python -m biact_drake.evaluation.study --plot-shifts` draws it).
 set -euo pipefail
-out=${1:?usage: $0 OUT_DIR}
+out=$(realpath -m "${1:?usage: $0 OUT_DIR}")
 biact=${BIACT_DRAKE:-biact-drake}
-python=${PYTHON:-python}
+# The Python beside the biact-drake command (its virtual environment's), unless PYTHON says.
+python=${PYTHON:-$(dirname "$(command -v "$biact")")/python}
+models=$(cd "$(dirname "$0")/../../.." && pwd)/models/policies
 objects=foam_ball,softball,canele,glue_jar,eye_cream_jar
-declare -A policies=([bi_act]=models/policies/pick_place_bi_act.pt [no_force]=models/policies/pick_place_no_force.pt)
+declare -A policies=([bi_act]=$models/pick_place_bi_act.pt [no_force]=$models/pick_place_no_force.pt)
 declare -A labels=([bi_act]="Bi-ACT" [no_force]="w/o force")
 # NAME:FACTOR=VALUES, the values from the mildest out (the cheap, early-breaking ones first).
 sweeps=(
@@ -55,7 +57,7 @@ for entry in "${sweeps[@]}"; do
     done_sweeps+=("$name")
     args=()
     for variant in bi_act no_force; do
-        dirs=$(printf "$out/$variant/%s," "${done_sweeps[@]}")
+        dirs=$(printf '%s,' "${done_sweeps[@]/#/$out/$variant/}")
         args+=("${labels[$variant]}=${dirs%,}")
     done
     "$python" -m biact_drake.evaluation.study --breaking "$out/breaking_shipped_pair.json" \

@@ -35,7 +35,6 @@ from pydrake.common.yaml import yaml_load_typed
 
 from biact_drake.autonomy.config import ExecutionConfig
 from biact_drake.evaluation.planning import EVAL_SEED_BASE
-from biact_drake.evaluation.sweep import value_dir
 
 SUMMARY_JSON = "summary.json"
 # The Bi-ACT paper's results (success %, total over the stages), Bi-ACT / w/o force.
@@ -281,8 +280,10 @@ def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str) -> dict:
             policy = policy or sweep["policy"]
             if sweep["policy"] != policy:
                 raise ValueError(f"{directory}: policy {sweep['policy']}, but {label}'s others ran {policy}")
-            first_value = value_dir(directory, sweep["factor"], sweep["values"][0]["value"])
-            first = summary_record(json.loads((first_value / "results.json").read_text()))
+            # Each value's results lie in its own directory (sweep.value_dir), named in the row.
+            first = summary_record(
+                json.loads((directory / sweep["values"][0]["directory"] / "results.json").read_text())
+            )
             points = [
                 {key: row[key] for key in ("value", "trials", "success", "success_by_object")}
                 for row in sweep["values"]

@@ -152,7 +152,7 @@ def run_sweep(
 
         summary = summarize_trials(results, wall)
         write_results(directory, results, summary, run_meta(varied, label=f"{name} = {value:g}", seed=seed))
-        rows.append({"value": value, **summary})
+        rows.append({"value": value, "directory": directory.name, **summary})
         if until_below is not None and summary["success"]["total"] < until_below:
             break
     sweep = {"factor": name, "label": FACTORS[name], "policy": setup.policy, "task": setup.task, "values": rows}

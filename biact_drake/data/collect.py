@@ -98,10 +98,9 @@ def plan_collection(
         raise ValueError(f"--object-colors must be one of {', '.join(OBJECT_COLORINGS)}, got {object_colors!r}")
     if episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
-    if not (np.isfinite(stand_spread) and 0.0 <= stand_spread <= MAX_STAND_SPREAD):
-        raise ValueError(f"--stand-spread must be in [0, {MAX_STAND_SPREAD}] m, got {stand_spread}")
-    if stand_spread and not spec.moves_stand:
-        raise ValueError(f"--stand-spread: the {task} task's stand does not move")
+    check_stand_spread(stand_spread)
+    if stand_spread:
+        spec.check_stand_moves("--stand-spread")
     jobs = []
     for i in range(episodes):
         name = objects[i % len(objects)]
@@ -110,6 +109,11 @@ def plan_collection(
         offset = random_stand_offset(seed, i, stand_spread) if stand_spread else (0.0, 0.0)
         jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening, color, offset))
     return jobs
+
+
+def check_stand_spread(spread: float, error: type[Exception] = ValueError) -> None:
+    if not (np.isfinite(spread) and 0.0 <= spread <= MAX_STAND_SPREAD):
+        raise error(f"--stand-spread must be in [0, {MAX_STAND_SPREAD}] m, got {spread}")
 
 
 def random_stand_offset(seed: int, index: int, spread: float) -> tuple[float, float]:

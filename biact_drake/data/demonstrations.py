@@ -7,7 +7,7 @@ import dataclasses as dc
 from collections.abc import Sequence
 
 from biact_drake.data.config import RecorderConfig
-from biact_drake.data.episodes import OWN_COLOR, Episode
+from biact_drake.data.episodes import ATTRIBUTE_DEFAULTS, OWN_COLOR, Episode
 from biact_drake.data.recorder import AddEpisodeRecorder
 from biact_drake.station.config import CameraConfig, StationConfig
 from biact_drake.tasks.demonstration import Demonstration, run_scripted_demonstration
@@ -69,7 +69,8 @@ def run_demonstration(
         attrs = {"task": task, "object": demo.object_name, "seed": seed, "duration_s": demo.duration}
         attrs["grasp_opening"] = grasp_opening
         attrs["object_color"] = OWN_COLOR if object_color is None else [float(c) for c in object_color]
-        attrs["stand_offset"] = [0.0, 0.0] if stand_offset is None else [float(v) for v in stand_offset]
+        offset = ATTRIBUTE_DEFAULTS["stand_offset"] if stand_offset is None else stand_offset
+        attrs["stand_offset"] = [float(v) for v in offset]
         attrs.update({f"success_{stage}": ok for stage, ok in demo.stages.items()})
         episode = demo.added.episode(attrs)
     return RecordedDemonstration(**{f.name: getattr(demo, f.name) for f in dc.fields(demo)}, episode=episode)

@@ -65,7 +65,7 @@ _COMPARED_AS_CONFIGS = {
 
 def episode_stand_offset(attrs: dict) -> tuple[float, float]:
     """Where the episode's stand was moved (m, world x, y; (0, 0) in a file from before the stand moved)."""
-    offset = np.asarray(plain_attribute(attrs.get("stand_offset", [0.0, 0.0])), dtype=float)
+    offset = np.asarray(plain_attribute(attrs.get("stand_offset", ATTRIBUTE_DEFAULTS["stand_offset"])), dtype=float)
     if offset.shape != (2,) or not np.all(np.isfinite(offset)):
         raise EpisodeFormatError(f"the episode's stand_offset must be two finite numbers, got {offset.tolist()}")
     return float(offset[0]), float(offset[1])

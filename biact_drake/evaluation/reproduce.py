@@ -80,10 +80,9 @@ class ReproducePlan:
             raise UserError(f"--checkpoint must be best or last, got {self.checkpoint!r}")
         if self.episodes < 1 or self.workers < 1 or any(n < 1 for n in self.trials.values()):
             raise UserError("episodes, workers and trials must be >= 1")
-        from biact_drake.data.collect import MAX_STAND_SPREAD
+        from biact_drake.data.collect import check_stand_spread
 
-        if not 0.0 <= self.stand_spread <= MAX_STAND_SPREAD:
-            raise UserError(f"--stand-spread must be in [0, {MAX_STAND_SPREAD}] m, got {self.stand_spread}")
+        check_stand_spread(self.stand_spread, UserError)
 
     def runs(self, task: str) -> list[tuple[str, int]]:
         """(variant, seed) of every training run of ``task``."""

@@ -54,6 +54,11 @@ class Task:
     # and make_scene a ``stand_xy``: collections with a stand spread (``collect --stand-spread``).
     moves_stand: bool = False
 
+    def check_stand_moves(self, what: str = "a stand offset") -> None:
+        """A ValueError unless this task's stand moves (``moves_stand``): for ``what`` asks it to."""
+        if not self.moves_stand:
+            raise ValueError(f"the {self.name} task's stand does not move: it takes no {what}")
+
     def objects_to_evaluate(self, text: str | None = None) -> list[str]:
         """The objects of ``--objects``: ``all`` (the task's all, by default the paper's nine),
         comma-separated names, or (None) the task's evaluated objects; each checked to be one the
@@ -166,8 +171,7 @@ def scene_for(task: str, object_name: str | None = None, *, stand_offset=(0.0, 0
             raise ValueError("the pick_place task needs an object name")
         object_name = spec.default_objects[0]
     if any(stand_offset):
-        if not spec.moves_stand:
-            raise ValueError(f"the {task} task's stand does not move: it takes no stand offset")
+        spec.check_stand_moves()
         return spec.make_scene(object_name, None, stand_xy=pick_place.STAND_XY + np.asarray(stand_offset))
     return spec.make_scene(object_name, None)
 

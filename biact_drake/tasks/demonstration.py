@@ -66,8 +66,7 @@ def run_scripted_demonstration(
     home = np.asarray(config.initial_positions, dtype=float)
     options = {}
     if stand_offset is not None and any(stand_offset):
-        if not spec.moves_stand:
-            raise ValueError(f"the {task} task's stand does not move: it takes no stand offset")
+        spec.check_stand_moves()
         if plan is not None:
             raise ValueError("give the stand offset to the plan (make_plan's stand_offset), not beside a plan")
         options["stand_offset"] = tuple(float(v) for v in stand_offset)

@@ -22,6 +22,10 @@ def pytest_collection_modifyitems(items):
     for item in items:
         for name in sorted(COSTLY_MODULE_FIXTURES & set(getattr(item, "fixturenames", ()))):
             item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}.{name}"))
+    # The longest first (pyproject's `slow` marker), the rest in file order: xdist hands out work
+    # in collection order, so a minute-long test collected last would run alone at the end while
+    # the other worker idles. (The sort is stable and the same on every worker.)
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -45,6 +45,7 @@ def exported(pick_place_collection, tmp_path_factory):
     return out, jobs, summary
 
 
+@pytest.mark.slow
 def test_the_export_has_lerobots_layout_and_features(exported):
     out, jobs, summary = exported
     for part in ("meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet"):

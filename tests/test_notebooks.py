@@ -31,6 +31,7 @@ def test_notebook_runs_in_test_mode(name, tmp_path, monkeypatch, request):
         assert {path: path.stat().st_mtime_ns for path in directory.iterdir()} == before  # nothing recorded again
 
 
+@pytest.mark.slow
 def test_autonomous_notebook_runs(pick_place_collection, tmp_path, monkeypatch):
     """04 trains a tiny policy on the shared recorded demonstrations and drives the follower with it."""
     directory, _, _ = pick_place_collection

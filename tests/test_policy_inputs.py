@@ -70,6 +70,7 @@ def _fit_error(tmp_path, source: str, *, ablate: bool, use_force: bool = True) -
     return float(np.mean(errors))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source", ["images", "theta_omega", "tau"])
 def test_the_network_uses_each_input(tmp_path, source):
     full = _fit_error(tmp_path, source, ablate=False)

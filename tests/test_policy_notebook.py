@@ -3,11 +3,13 @@
 from pathlib import Path
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
 NOTEBOOK = Path(__file__).resolve().parent.parent / "notebooks" / "03_training.ipynb"
 
 
+@pytest.mark.slow
 def test_training_notebook_runs(tmp_path, monkeypatch):
     monkeypatch.setenv("BIACT_TEST_MODE", "1")
     monkeypatch.setenv("OMP_NUM_THREADS", "1")

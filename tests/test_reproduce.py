@@ -13,6 +13,7 @@ from biact_drake import cli
 from biact_drake.core.errors import UserError
 
 
+@pytest.mark.slow
 def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
     config = tmp_path / "tiny.yaml"
     config.write_text(yaml.safe_dump(tiny_config(steps=3, val_every=3, val_fraction=0.5).to_dict()))

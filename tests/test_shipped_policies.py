@@ -12,6 +12,7 @@ from biact_drake.autonomy.config import ExecutionConfig
 from biact_drake.policy.inference import ActPolicy
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("task", "variant"), [("pick_place", "bi_act"), ("pick_place", "no_force"), ("drawer", "bi_act")]
 )

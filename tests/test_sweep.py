@@ -19,6 +19,7 @@ from biact_drake.evaluation.setup import EvalSetup
 from biact_drake.evaluation.sweep import apply_factor, parse_vary
 from biact_drake.station.cameras import rgb_array
 from biact_drake.station.config import CameraConfig, PerturbationConfig, StationConfig
+from biact_drake.station.plant import AddStationPlant
 from biact_drake.tasks import get_task
 
 CAMERAS = CameraConfig(height=48, width=64)
@@ -141,7 +142,6 @@ def test_the_object_offset_and_mass_change_the_object_only(pick_place_collection
     and three times as heavy; every other position and every other body's mass is the same."""
     from biact_drake.evaluation.planning import plan_replay
     from biact_drake.evaluation.trial import run_trial
-    from biact_drake.station.plant import AddStationPlant
 
     directory, _, _ = pick_place_collection
     (job,) = [j for j in plan_replay(directory) if j.object_name == "foam_ball"]
@@ -247,6 +247,41 @@ def test_distractors_lie_on_the_table_away_from_the_stand_and_change_nothing_els
     assert apply_factor(EvalSetup(policy="x", task="pick_place"), "nudge", 20).perturbation.nudge_mm == 20
 
 
+def test_a_recorded_nudged_trial_among_distractors_replays_in_its_own_scene(tiny_checkpoint, tmp_path):
+    """A recorded trial keeps its nudge and distractors, and replay rebuilds the plant they made
+    (the sliding stand, the other objects): it poses every recorded sample, and the distractors
+    lie where the trial put them."""
+    from pydrake.geometry import Meshcat
+
+    from biact_drake.data.episodes import read_episode
+    from biact_drake.data.replay import NotReplayableError, replay_in_meshcat, scene_for_episode
+    from biact_drake.evaluation.planning import TrialJob
+    from biact_drake.evaluation.trial import run_trial
+    from biact_drake.tasks.disturbances import distractor_placements
+
+    perturbation = PerturbationConfig(nudge_mm=30.0, distractors=2)
+    setup = EvalSetup(
+        policy=str(tiny_checkpoint), task="pick_place", perturbation=perturbation, time_cap=0.3, record_dir=tmp_path
+    )
+    result = run_trial(setup, TrialJob(0, "pick_place", "softball", 11))
+    episode = read_episode(result.episode, images=False)
+    assert (episode.attrs["nudge_mm"], episode.attrs["distractors"]) == (30.0, 2)
+    meshcat = Meshcat()
+    replay_in_meshcat(episode, meshcat)
+    plant, _, _ = AddStationPlant(DiagramBuilder(), StationConfig(), scene_for_episode(episode.attrs), ("follower",))
+    for name, pose in distractor_placements("softball", 2, 11):
+        assert meshcat.HasPath(f"/drake/replay/{name}"), name
+        start = plant.GetJointByName(f"{name}_free").position_start()
+        np.testing.assert_allclose(episode.plant_positions[0, start + 4 : start + 6], pose.translation()[:2], atol=5e-3)
+    # Without its perturbations the scene is another plant: replay says so rather than mis-posing it.
+    bare = {**episode.attrs, "nudge_mm": 0.0, "distractors": 0}
+    with pytest.raises(NotReplayableError, match="plant positions"):
+        replay_in_meshcat(dc.replace(episode, attrs=bare), Meshcat())
+    with pytest.raises(ValueError, match="distractors"):
+        scene_for_episode({**episode.attrs, "distractors": 1.5})
+
+
+@pytest.mark.slow
 def test_a_breaking_point_sweep_writes_every_output_and_stops_at_the_first_value_below_its_rate(
     pick_place_collection, tmp_path, capsys
 ):

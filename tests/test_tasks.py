@@ -135,6 +135,7 @@ def test_judge_accepts_a_placement_and_rejects_drops():
 # Put-in-drawer
 
 
+@pytest.mark.slow
 def test_the_scripted_operator_completes_all_five_drawer_stages():
     from biact_drake.data.demonstrations import run_demonstration
     from biact_drake.tasks.drawer import DURATION_RANGE as DRAWER_DURATIONS
@@ -144,6 +145,7 @@ def test_the_scripted_operator_completes_all_five_drawer_stages():
     assert DRAWER_DURATIONS[0] <= demo.duration <= DRAWER_DURATIONS[1], demo.duration
 
 
+@pytest.mark.slow
 def test_an_over_opened_drawer_derails_and_cannot_be_closed():
     from biact_drake.data.demonstrations import run_demonstration
     from biact_drake.tasks.drawer import DERAIL_OPENING, make_drawer_plan
@@ -184,6 +186,7 @@ def test_the_full_grasp_opening_changes_only_the_gripper_opening():
         get_task("pick_place").make_plan("softball", 0, home, grasp_opening="wide")
 
 
+@pytest.mark.slow
 def test_demonstrations_with_the_full_opening_succeed_within_the_papers_durations():
     from biact_drake.data.demonstrations import run_demonstration
 

@@ -54,7 +54,14 @@ CONTACT_TORQUE = "sim/contact_torque"
 # (otherwise the R, G, B it was painted).
 OWN_COLOR = "own"
 # What an optional attribute means in an episode recorded before the attribute existed.
-ATTRIBUTE_DEFAULTS = {"grasp_opening": "fitted", "object_color": OWN_COLOR, "stand_offset": [0.0, 0.0]}
+ATTRIBUTE_DEFAULTS = {
+    "grasp_opening": "fitted",
+    "object_color": OWN_COLOR,
+    "stand_offset": [0.0, 0.0],
+    # A recorded trial's scene perturbations: a nudge's sliding stand and the distractors.
+    "nudge_mm": 0.0,
+    "distractors": 0,
+}
 # Config attributes compared as configs: attribute -> (schema, fields not compared). Meshcat's
 # view changes nothing recorded.
 _COMPARED_AS_CONFIGS = {
@@ -69,6 +76,21 @@ def episode_stand_offset(attrs: dict) -> tuple[float, float]:
     if offset.shape != (2,) or not np.all(np.isfinite(offset)):
         raise EpisodeFormatError(f"the episode's stand_offset must be two finite numbers, got {offset.tolist()}")
     return float(offset[0]), float(offset[1])
+
+
+def episode_trial_perturbations(attrs: dict) -> tuple[float, int]:
+    """A recorded trial's nudge (mm) and its number of distractors ((0, 0) in any other file)."""
+    nudge = plain_attribute(attrs.get("nudge_mm", ATTRIBUTE_DEFAULTS["nudge_mm"]))
+    count = plain_attribute(attrs.get("distractors", ATTRIBUTE_DEFAULTS["distractors"]))
+    try:
+        valid = np.isfinite(float(nudge)) and float(nudge) >= 0 and int(count) == float(count) >= 0
+    except (TypeError, ValueError):
+        valid = False
+    if not valid:
+        raise EpisodeFormatError(
+            f"the episode's nudge_mm must be a non-negative number and its distractors a count, got {nudge!r}, {count!r}"
+        )
+    return float(nudge), int(count)
 
 
 def plain_attribute(value):

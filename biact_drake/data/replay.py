@@ -1,8 +1,8 @@
 """Replaying a recorded episode: its motion in Meshcat and its two camera streams as one video.
 
 The motion comes from ``/sim/plant_positions``: the episode's scene is rebuilt (from its ``task``,
-``object`` and ``stand_offset`` attributes through :func:`biact_drake.tasks.scene_for`, and its stored station
-config), and the plant is posed sample by sample while Meshcat records an animation. Nothing is
+``object`` and ``stand_offset`` attributes, and a recorded trial's nudge and distractors, through
+:func:`biact_drake.tasks.scene_for`, and its stored station config), and the plant is posed sample by sample while Meshcat records an animation. Nothing is
 simulated again.
 """
 
@@ -17,7 +17,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from biact_drake.core.config import CAMERA_NAMES, JOINT_NAMES
 from biact_drake.core.errors import UserError
-from biact_drake.data.episodes import NO_OBJECT, Episode, episode_stand_offset
+from biact_drake.data.episodes import NO_OBJECT, Episode, episode_stand_offset, episode_trial_perturbations
 from biact_drake.station.builders import frame_meshcat
 from biact_drake.station.config import StationConfig, load_station_config
 from biact_drake.station.plant import ARM_ROLES, FOLLOWER, AddStationPlant, SceneHook
@@ -40,10 +40,18 @@ def episode_object(attrs: dict) -> str | None:
 
 def scene_for_episode(attrs: dict) -> SceneHook | None:
     """The scene hook the episode was recorded in, from its ``task``, ``object`` and
-    ``stand_offset`` attributes."""
+    ``stand_offset`` attributes, and a recorded trial's ``nudge_mm``, ``distractors`` and ``seed``."""
     from biact_drake.tasks import scene_for
 
-    return scene_for(str(attrs["task"]), episode_object(attrs), stand_offset=episode_stand_offset(attrs))
+    nudge_mm, distractors = episode_trial_perturbations(attrs)
+    return scene_for(
+        str(attrs["task"]),
+        episode_object(attrs),
+        stand_offset=episode_stand_offset(attrs),
+        movable_stand=nudge_mm > 0,
+        distractors=distractors,
+        seed=int(attrs["seed"]) if distractors else 0,
+    )
 
 
 def station_config_for_episode(attrs: dict) -> StationConfig:

@@ -37,7 +37,7 @@ from biact_drake.evaluation.planning import TrialJob
 from biact_drake.evaluation.setup import EvalSetup, check_cameras, load_policy
 from biact_drake.station.config import CameraConfig
 from biact_drake.station.plant import FOLLOWER
-from biact_drake.tasks import get_task, judge_run
+from biact_drake.tasks import get_task, judge_run, scene_for
 from biact_drake.tasks.objects import scale_object_mass
 
 # A trial's time cap, as a multiple of the task's longest demonstration.
@@ -117,25 +117,28 @@ def trial_scene(task, job: TrialJob, pose, perturbation):
     """The trial's scene hook and scene forces: the task's, with the object and its stand moved by
     the object offset, the nudge's sliding stand and its path, and the distractors, where the
     perturbation asks for them (unchanged otherwise)."""
-    from biact_drake.tasks.disturbances import NudgeForces, combined_forces, nudge_path, with_distractors
+    from biact_drake.tasks.disturbances import NudgeForces, combined_forces, nudge_path
     from biact_drake.tasks.pick_place import STAND_XY
 
     forces = task.scene_forces
-    stand_xy = STAND_XY + np.asarray(perturbation.object_offset, dtype=float)
-    # Only what the perturbation asks for reaches the task's scene hook (a task registered
-    # elsewhere may take neither keyword).
-    options = {}
     if any(perturbation.object_offset):
         # The stand moves with the object: at its rest height beside the pins, the object would lie
         # in them and be thrown off at the first step.
         pose = RigidTransform(pose.rotation(), pose.translation() + [*perturbation.object_offset, 0.0])
-        options["stand_xy"] = stand_xy
     if perturbation.nudge_mm > 0:
-        options["movable_stand"] = True
+        stand_xy = STAND_XY + np.asarray(perturbation.object_offset, dtype=float)
         path, _, _ = nudge_path(perturbation.nudge_mm / 1000.0, job.seed, stand_xy)
         forces = combined_forces(forces, lambda plant: NudgeForces(plant, path))
-    scene = task.make_scene(job.object_name, pose, **options)
-    return with_distractors(scene, job.object_name, perturbation.distractors, job.seed), forces
+    scene = scene_for(
+        job.task,
+        job.object_name,
+        pose=pose,
+        stand_offset=perturbation.object_offset,
+        movable_stand=perturbation.nudge_mm > 0,
+        distractors=perturbation.distractors,
+        seed=job.seed,
+    )
+    return scene, forces
 
 
 def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> TrialResult:
@@ -308,8 +311,11 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
             "seed": job.seed,
             "duration_s": duration,
             "held_steps": counts["held_steps"],
-            # Where the stand stood (an object offset moves it), for replay to rebuild the scene.
+            # The scene's perturbations (an object offset moves the stand; a nudge slides it; the
+            # distractors lie where the seed puts them), for replay to rebuild the scene.
             "stand_offset": [float(v) for v in perturbation.object_offset],
+            "nudge_mm": float(perturbation.nudge_mm),
+            "distractors": int(perturbation.distractors),
             **{f"success_{stage}": ok for stage, ok in stages.items()},
         }
         setup.record_dir.mkdir(parents=True, exist_ok=True)

@@ -157,9 +157,20 @@ def get_task(name: str) -> Task:
         raise ValueError(f"unknown task {name!r}; the tasks are {', '.join(TASKS)}") from None
 
 
-def scene_for(task: str, object_name: str | None = None, *, stand_offset=(0.0, 0.0)) -> SceneHook | None:
-    """The scene hook a recorded episode of ``task`` (with ``object_name``, its stand moved by
-    ``stand_offset``) was made in."""
+def scene_for(
+    task: str,
+    object_name: str | None = None,
+    *,
+    stand_offset=(0.0, 0.0),
+    pose=None,
+    movable_stand: bool = False,
+    distractors: int = 0,
+    seed: int = 0,
+) -> SceneHook | None:
+    """The scene hook of ``task`` with ``object_name`` (at ``pose``; None: where the task puts it),
+    its stand moved by ``stand_offset``, on a sliding joint where ``movable_stand`` (a nudge pushes
+    it), and ``distractors`` other objects on the table (placed from ``seed``). A trial builds its
+    scene here, and replay rebuilds a recorded episode's from its attributes."""
     if task.startswith("teleop_"):  # recordings of the teleoperation scenarios
         from biact_drake.station.config import StationConfig
         from biact_drake.station.scenarios import make_scenario
@@ -170,10 +181,21 @@ def scene_for(task: str, object_name: str | None = None, *, stand_offset=(0.0, 0
         if task == "pick_place":
             raise ValueError("the pick_place task needs an object name")
         object_name = spec.default_objects[0]
+    # Only what is asked for reaches the task's scene hook (a task registered elsewhere may take
+    # neither keyword).
+    options = {}
     if any(stand_offset):
         spec.check_stand_moves()
-        return spec.make_scene(object_name, None, stand_xy=pick_place.STAND_XY + np.asarray(stand_offset))
-    return spec.make_scene(object_name, None)
+        options["stand_xy"] = pick_place.STAND_XY + np.asarray(stand_offset, dtype=float)
+    if movable_stand:
+        spec.check_stand_moves("nudge")
+        options["movable_stand"] = True
+    scene = spec.make_scene(object_name, pose, **options)
+    if distractors:
+        from biact_drake.tasks.disturbances import with_distractors
+
+        scene = with_distractors(scene, object_name, distractors, seed)
+    return scene
 
 
 def judge_run(

@@ -115,3 +115,46 @@ def test_a_trial_logs_the_squeeze_for_its_judge(cracked_rigid_ball, tmp_path):
     setup = ev.EvalSetup(policy=f"replay:{tmp_path}", task="grip_by_feel")
     (result,) = ev.run_trials(setup, ev.plan_replay(tmp_path, "grip_by_feel"))
     assert result.stages == {"pick": False, "move": False, "place": False, "intact": False}
+
+
+def test_the_hold_is_the_grip_between_the_closing_and_the_release():
+    from biact_drake.evaluation.grips import hold_window
+
+    command = np.array([1.0] * 3 + [2.75] * 4 + [2.5, 2.2, 1.9, 1.73] + [1.72] * 6 + [2.4, 2.75, 2.75, 1.0])
+    np.testing.assert_array_equal(hold_window(command), np.arange(10, 17))  # 1.73 is within the band
+    with pytest.raises(ValueError, match="never rises"):
+        hold_window(command[:17])
+
+
+def test_the_grip_probe_compares_the_plans_with_and_without_the_felt_torque(
+    tiny_checkpoint, pick_place_collection, tmp_path
+):
+    """Along a recorded demonstration: the hold is the demonstrator's, the plans are the policy's
+    own open-loop chunks with τ̂ as recorded and zeroed, and the file renders as its table."""
+    import json
+
+    from biact_drake.core.config import NUM_JOINTS
+    from biact_drake.data.episodes import read_episode
+    from biact_drake.evaluation.grips import PROBE_EVERY_S, grip_probe_table, hold_window, write_grip_probe
+    from biact_drake.policy.inference import ActPolicy
+
+    _, jobs, _ = pick_place_collection
+    path = write_grip_probe(tmp_path / "probe.json", str(tiny_checkpoint), [jobs[0].path], note="test")
+    (ball,) = json.loads(path.read_text())["balls"]
+    episode = read_episode(jobs[0].path)
+    rate, every = episode.record_rate_hz, round(PROBE_EVERY_S * episode.record_rate_hz)
+    indices = np.arange(0, len(episode), every)
+    hold = indices[hold_window(episode.action[indices, 4])]
+    assert ball["hold_s"] == [hold[0] / rate, hold[-1] / rate] and ball["object"] == jobs[0].object_name
+    assert ball["demonstrator_hold_rad"] == pytest.approx(episode.action[hold, 4].mean())
+    policy = ActPolicy.load(tiny_checkpoint)
+    frames = {camera: episode.images[camera][hold[0]] for camera in policy.cameras}
+    blind = episode.follower[hold[0]].copy()
+    blind[2 * NUM_JOINTS :] = 0.0
+    assert ball["plan_lowest_at_contact_rad"] == pytest.approx(
+        policy.predict(episode.follower[hold[0]], frames)[:, 4].min()
+    )
+    assert ball["plan_lowest_at_contact_without_tau_rad"] == pytest.approx(policy.predict(blind, frames)[:, 4].min())
+    assert ball["max_tau_effect_rad"] > 0  # a Bi-ACT policy reads τ̂
+    table = grip_probe_table(json.loads(path.read_text()))
+    assert f"| {jobs[0].object_name} | {ball['demonstrator_hold_rad']:.2f} |" in table

@@ -34,6 +34,7 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_load_typed
 
 from biact_drake.autonomy.config import ExecutionConfig
+from biact_drake.evaluation.grips import grip_probe_table, grips_table
 from biact_drake.evaluation.planning import EVAL_SEED_BASE
 
 SUMMARY_JSON = "summary.json"
@@ -351,30 +352,6 @@ def shift_points(record: dict) -> dict:
     }
 
 
-def grips_table(record: dict) -> str:
-    """grip_by_feel's grips (``measure_grips``): total success (%) per grip and member, with the
-    range of the pads' peak squeeze over the trials."""
-    members = list(dict.fromkeys(row["object"] for row in record["rows"]))
-    grips = list(dict.fromkeys(row["grip"] for row in record["rows"]))
-    rows = {(row["grip"], row["object"]): row for row in record["rows"]}
-    lines = ["| grip | " + " | ".join(members) + " |", "|" + "---|" * (1 + len(members))]
-    for grip in grips:
-        cells = []
-        for name in members:
-            row = rows[grip, name]
-            low, high = row["peak_squeeze_n"]
-            cells.append(f"{_percent(row['total'])} ({low:.0f}-{high:.0f} N)")
-        lines.append(f"| {grip} | " + " | ".join(cells) + " |")
-    trials = {row["trials"] for row in record["rows"]}
-    lines += [
-        "",
-        f"Total success (%) over {'/'.join(map(str, sorted(trials)))} scripted demonstrations per cell "
-        f"(seeds {record['seeds'][0]}-{record['seeds'][-1]}), and the pads' peak squeeze; every ball "
-        f"cracks above {record['crush_force_n']:g} N.",
-    ]
-    return "\n".join(lines)
-
-
 KINDS = {
     "paper": lambda records: paper_table(records),
     "stages": lambda records: stages_table(*records),
@@ -384,6 +361,7 @@ KINDS = {
     "equality": lambda records: equality_table(*records),
     "shifts": lambda records: shifts_table(*records),
     "grips": lambda records: grips_table(*records),
+    "grip_probe": lambda records: grip_probe_table(*records),
     "breaking": lambda records: breaking_table(*records),
 }
 
@@ -442,7 +420,8 @@ def plot_shifts(record: dict, path: str | Path) -> Path:
 def main(args: Sequence[str]) -> int:
     """``python -m biact_drake.evaluation.study DOC.md ...`` regenerates the docs' tables;
     ``... --plot-shifts SHIFTS.json PNG`` draws a shifts (or breaking-points) file; ``... --grips
-    OUT.json FIRST N`` measures grip_by_feel's grips on N seeds from FIRST; ``... --breaking OUT.json
+    OUT.json FIRST N`` measures grip_by_feel's grips on N seeds from FIRST; ``... --grip-probe OUT.json
+    NOTE POLICY EPISODE...`` probes whether a policy's τ̂ moves its grip; ``... --breaking OUT.json
     NOTE LABEL=DIR,DIR... LABEL=DIR,DIR...`` gathers each variant's breaking-point sweeps into one file."""
     if args[:1] == ["--grips"]:
         if len(args) != 4 or not (args[2].isdigit() and args[3].isdigit()):
@@ -452,6 +431,17 @@ def main(args: Sequence[str]) -> int:
 
         first, count = int(args[2]), int(args[3])
         print(f"wrote {write_grips(args[1], list(range(first, first + count)))}")
+        return 0
+    if args[:1] == ["--grip-probe"]:
+        if len(args) < 5:
+            print(
+                "usage: python -m biact_drake.evaluation.study --grip-probe OUT.json NOTE POLICY EPISODE...",
+                file=sys.stderr,
+            )
+            return 2
+        from biact_drake.evaluation.grips import write_grip_probe
+
+        print(f"wrote {write_grip_probe(args[1], args[3], args[4:], note=args[2])}")
         return 0
     if args[:1] == ["--breaking"]:
         if len(args) < 4 or not all("=" in a for a in args[3:]):

@@ -333,10 +333,12 @@ IDS = (11, 12, 13, 14, 15)
 def line(monkeypatch):
     """The real SDK's port and packet handler on a pty, an emulated bus of servos 11..15 served in a thread.
 
-    The SDK's receive timeout is 2 × LATENCY_TIMER + 2 ms (its module constant, read on every call);
-    lowering it from 16 to 8 ms shortens the tests' deliberate timeouts (monkeypatch restores it).
+    The SDK's receive timeout is 2 × LATENCY_TIMER + 2 ms (its module constant, read on every call).
+    It is raised from 16 to 25 ms (monkeypatch restores it): the serving thread shares the GIL with
+    the SDK's polling loop, and on a loaded two-core host an answer took longer than the 18 ms an
+    8 ms timer gave (a spurious COMM_RX_TIMEOUT); the tests' deliberate timeouts cost 52 ms each.
     """
-    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 8)
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 25)
     servos = [EmulatedServo(i) for i in IDS]
     bus = EmulatedBus(servos)
     endpoint = PtyEndpoint()

@@ -314,13 +314,15 @@ def test_lost_corrupt_and_overload_status_packets():
 
 
 def test_a_stalled_loop_is_stopped_by_the_watchdog(tmp_path):
-    """In real time (the watchdog runs on the wall clock), at a rate any machine keeps. The
-    emulator answers within a plant step or two of 1 ms (a Python simulation on two cores shared
-    with the other tests), so the receive timeouts and held steps allow for that latency."""
+    """In real time (the watchdog runs on the wall clock), at a rate any machine keeps (25 Hz: on a
+    loaded two-core host one period's reads and writes of the ten emulated servos took 24 ms at the
+    95th percentile, and the loop rightly refused 50 Hz). The emulator answers within a plant step
+    or two of 1 ms (a Python simulation on two cores shared with the other tests), so the receive
+    timeouts and held steps allow for that latency."""
     (tmp_path / "hw.yaml").write_text("latency_timer_ms: 8.0\nmax_held_steps: 20\n")
-    emulator = Emulator("--rate", "50")
+    emulator = Emulator("--rate", "25")
     try:
-        client = running_teleop(emulator, "--rate", "50", "--hardware-config", str(tmp_path / "hw.yaml"))
+        client = running_teleop(emulator, "--rate", "25", "--hardware-config", str(tmp_path / "hw.yaml"))
         time.sleep(1.0)  # a second of periods before the stall
         client.send_signal(signal.SIGSTOP)  # the loop stalls ...
         time.sleep(0.5)  # ... past the 100 ms watchdog
@@ -355,7 +357,9 @@ def test_ctrl_c_switches_the_torque_off_and_keeps_the_data(tmp_path):
     assert torque_all_off(report)
     from biact_drake.data.episodes import read_episode
 
-    assert len(read_episode(summary["episode"])) > 10
+    # Every period the loop ran is in the file (a count, not a time: a loaded host runs fewer).
+    recorded = len(read_episode(summary["episode"]))
+    assert recorded > 0 and abs(recorded - summary["sim_seconds"] * 100) <= 1, (recorded, summary["sim_seconds"])
 
 
 def test_a_rate_the_loop_cannot_keep_is_refused():

@@ -117,7 +117,10 @@ def test_a_key_pressed_in_the_drive_page_moves_the_leader_then_the_follower(brow
     for _ in range(15):
         page.keyboard.press("KeyR")  # R: the hand's target up, 2 mm per press
         page.wait_for_timeout(40)
-    while meshcat.GetSliderValue(z_slider) < z0 + 0.02 and time.time() < deadline:
+    # Every press reaches the slider, however slowly a loaded host passes them on (a deadline of
+    # its own: waiting for two thirds of them under the page's load deadline was a race).
+    deadline = time.time() + 30
+    while meshcat.GetSliderValue(z_slider) < z0 + 0.03 - 1e-6 and time.time() < deadline:
         page.wait_for_timeout(100)
     page.close()
     assert meshcat.GetSliderValue(z_slider) == pytest.approx(z0 + 0.03, abs=0.005)

@@ -483,3 +483,19 @@ def test_serve_replies_only_to_whole_packets():
         os.close(client)
         for endpoint in endpoints:
             endpoint.close()
+
+
+def test_the_receive_timeout_follows_the_loop():
+    """Set-up waits as the SDK would; a paced loop's period cuts it to the adapter's latency; an
+    unpaced (lockstep) loop, which keeps no period, waits out a slow emulator."""
+    from biact_drake.hardware.bus import PATIENT_LATENCY_MS, UNPACED_PATIENCE_MS, _TimedPort
+
+    port = _TimedPort("/dev/null", latency_timer_ms=1.0)  # never opened: the timeout is arithmetic
+    port.setPacketTimeout(10)
+    assert port.packet_timeout == pytest.approx(port.tx_time_per_byte * 10 + 2 * PATIENT_LATENCY_MS + 2.0)
+    port.deadline = time.perf_counter() + 0.010
+    port.setPacketTimeout(10)
+    assert port.packet_timeout == pytest.approx(port.tx_time_per_byte * 10 + 2.5)
+    port.deadline = math.inf
+    port.setPacketTimeout(10)
+    assert port.packet_timeout == UNPACED_PATIENCE_MS > 2 * PATIENT_LATENCY_MS + 2.0

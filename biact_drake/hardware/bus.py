@@ -21,6 +21,7 @@ lengths below 0x100), and :meth:`ServoBus.write_current` checks it anyway.
 from __future__ import annotations
 
 import dataclasses as dc
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -46,6 +47,11 @@ CURRENT_MODE = 0
 # The latency (ms) the SDK assumes of an adapter (its LATENCY_TIMER): what a transaction without a
 # deadline waits for.
 PATIENT_LATENCY_MS = 16.0
+# How long an unpaced loop (the emulator's lockstep mode, on a pseudo-terminal only) waits for a
+# reply, ms: it keeps no period, and an emulator on a loaded machine can take longer than the
+# SDK's 34 ms to answer (a held step that real time did not cause); a packet the emulator drops on
+# purpose then costs this much wall time.
+UNPACED_PATIENCE_MS = 250.0
 
 
 class BusError(UserError):
@@ -86,8 +92,11 @@ class _TimedPort(sdk.PortHandler if sdk is not None else object):
 
     def setPacketTimeout(self, packet_length):  # noqa: N802 - the SDK's name
         self.packet_start_time = self.getCurrentTime()
-        if self.deadline is None:  # set-up, checks and unpaced loops: as patient as the SDK itself
+        if self.deadline is None:  # set-up and checks: as patient as the SDK itself
             self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * PATIENT_LATENCY_MS + 2.0
+            return
+        if math.isinf(self.deadline):  # an unpaced loop: no period to keep
+            self.packet_timeout = UNPACED_PATIENCE_MS
             return
         timeout_ms = self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 0.5
         self.packet_timeout = min(timeout_ms, max(0.05, (self.deadline - time.perf_counter()) * 1e3))
@@ -309,7 +318,8 @@ class ServoBus:
     # -- the loop's two transactions -------------------------------------------------------
     def read_state(self, deadline: float | None = None) -> BusReading | None:
         """Present current, velocity and position of every servo (signed raw values), or None when
-        no good reading came back by ``deadline`` (time.perf_counter()) after the retries."""
+        no good reading came back by ``deadline`` (time.perf_counter(); inf: an unpaced loop's
+        patience, None: the SDK's) after the retries."""
         self.counters.reads += 1
         self.port.deadline = deadline
         try:

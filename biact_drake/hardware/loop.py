@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses as dc
+import math
 import time
 from collections.abc import Callable
 
@@ -156,7 +157,7 @@ class RealTimeLoop:
                 lag = start - scheduled if self.paced else 0.0
                 starts.append(start)
                 lags.append(lag)
-                deadline = start + 0.8 * self.period if self.paced else None
+                deadline = start + 0.8 * self.period if self.paced else math.inf
                 current = {role: driver.read(deadline) for role, (_, driver) in self.arms.items()}
                 if any(reading is None for reading in current.values()):
                     lost = [role for role, reading in current.items() if reading is None]

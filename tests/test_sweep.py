@@ -257,7 +257,7 @@ def test_a_recorded_nudged_trial_among_distractors_replays_in_its_own_scene(tiny
     from biact_drake.data.replay import NotReplayableError, replay_in_meshcat, scene_for_episode
     from biact_drake.evaluation.planning import TrialJob
     from biact_drake.evaluation.trial import run_trial
-    from biact_drake.tasks.disturbances import distractor_placements
+    from biact_drake.tasks.disturbances import STAND_JOINT, distractor_placements
 
     perturbation = PerturbationConfig(nudge_mm=30.0, distractors=2)
     setup = EvalSetup(
@@ -279,6 +279,10 @@ def test_a_recorded_nudged_trial_among_distractors_replays_in_its_own_scene(tiny
         replay_in_meshcat(dc.replace(episode, attrs=bare), Meshcat())
     with pytest.raises(ValueError, match="distractors"):
         scene_for_episode({**episode.attrs, "distractors": 1.5})
+    # A drawer trial's stand moves and slides too (its demonstrations' stand stays where it is).
+    drawer = {"task": "drawer", "object": "foam_ball", "seed": 3, "stand_offset": [0.02, 0.0], "nudge_mm": 20.0}
+    plant, _, _ = AddStationPlant(DiagramBuilder(), StationConfig(), scene_for_episode(drawer), ("follower",))
+    assert plant.HasJointNamed(STAND_JOINT)
 
 
 @pytest.mark.slow

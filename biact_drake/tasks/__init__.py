@@ -182,13 +182,12 @@ def scene_for(
             raise ValueError("the pick_place task needs an object name")
         object_name = spec.default_objects[0]
     # Only what is asked for reaches the task's scene hook (a task registered elsewhere may take
-    # neither keyword).
+    # neither keyword). A trial's object offset or nudge moves any task's stand, the drawer's too;
+    # only a collection refuses a stand spread where the demonstrations' stand stays (moves_stand).
     options = {}
     if any(stand_offset):
-        spec.check_stand_moves()
         options["stand_xy"] = pick_place.STAND_XY + np.asarray(stand_offset, dtype=float)
     if movable_stand:
-        spec.check_stand_moves("nudge")
         options["movable_stand"] = True
     scene = spec.make_scene(object_name, pose, **options)
     if distractors:

@@ -2,8 +2,8 @@
 
 The motion comes from ``/sim/plant_positions``: the episode's scene is rebuilt (from its ``task``,
 ``object`` and ``stand_offset`` attributes, and a recorded trial's nudge and distractors, through
-:func:`biact_drake.tasks.scene_for`, and its stored station config), and the plant is posed sample by sample while Meshcat records an animation. Nothing is
-simulated again.
+:func:`biact_drake.tasks.scene_for`, and its stored station config), and the plant is posed
+sample by sample while Meshcat records an animation. Nothing is simulated again.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_load_typed
 
 from biact_drake.autonomy.config import ExecutionConfig
-from biact_drake.evaluation.grips import grip_probe_table, grips_table
+from biact_drake.evaluation.grips import grip_probe_table, grips_table, write_grip_probe, write_grips
 from biact_drake.evaluation.planning import EVAL_SEED_BASE
 
 SUMMARY_JSON = "summary.json"
@@ -427,8 +427,6 @@ def main(args: Sequence[str]) -> int:
         if len(args) != 4 or not (args[2].isdigit() and args[3].isdigit()):
             print("usage: python -m biact_drake.evaluation.study --grips OUT.json FIRST_SEED COUNT", file=sys.stderr)
             return 2
-        from biact_drake.evaluation.grips import write_grips
-
         first, count = int(args[2]), int(args[3])
         print(f"wrote {write_grips(args[1], list(range(first, first + count)))}")
         return 0
@@ -439,8 +437,6 @@ def main(args: Sequence[str]) -> int:
                 file=sys.stderr,
             )
             return 2
-        from biact_drake.evaluation.grips import write_grip_probe
-
         print(f"wrote {write_grip_probe(args[1], args[3], args[4:], note=args[2])}")
         return 0
     if args[:1] == ["--breaking"]:

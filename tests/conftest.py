@@ -14,7 +14,7 @@ os.environ.setdefault("BIACT_TEST_MODE", "1")
 # addopts) the tests that use one run on one worker, so it is built once, not once per worker.
 COSTLY_MODULE_FIXTURES = {
     "trained_demos", "lockstep_contact", "overfit_run", "installed", "exported", "local_cluster",
-    "free_run_logs", "contact_run", "browser", "cracked_rigid_ball",
+    "free_run_logs", "contact_run", "browser", "cracked_rigid_ball", "bi_act_fit",
 }  # fmt: skip
 
 
@@ -82,6 +82,29 @@ def pick_place_collection(tmp_path_factory):
     jobs = plan_collection("pick_place", ["softball", "foam_ball"], 2, out)
     summaries = [EpisodeSummary(**s) for s in json.loads((out / "summaries.json").read_text())]
     return out, jobs, summaries
+
+
+@pytest.fixture(scope="session")
+def oracle_trials(pick_place_collection, tmp_path_factory):
+    """The oracle's trials of the shared recordings (it redoes each demonstration), run in this
+    process and in two worker processes: {"serial": [...], "pool": [...]}, each by trial index,
+    shared by the evaluation and cluster tests."""
+    import pickle
+
+    from biact_drake import evaluation as ev
+
+    directory, _, _ = pick_place_collection
+    setup = ev.EvalSetup(policy=f"replay:{directory}", task="pick_place")
+
+    def run(out: Path) -> None:
+        jobs = ev.plan_replay(directory, "pick_place")
+        trials = {
+            "serial": sorted(ev.run_trials(setup, jobs), key=lambda r: r.index),
+            "pool": sorted(ev.run_trials(setup, jobs, workers=2), key=lambda r: r.index),
+        }
+        (out / "trials.pickle").write_bytes(pickle.dumps(trials))
+
+    return pickle.loads((_built_once(tmp_path_factory, "oracle_trials", run) / "trials.pickle").read_bytes())
 
 
 @pytest.fixture(scope="session")

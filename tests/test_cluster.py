@@ -21,11 +21,11 @@ def local_cluster():
     ray.shutdown()
 
 
-def test_ray_and_the_pool_give_identical_trials(pick_place_collection, local_cluster):
+def test_ray_and_the_pool_give_identical_trials(pick_place_collection, oracle_trials, local_cluster):
     directory, _, _ = pick_place_collection
     setup = ev.EvalSetup(policy=f"replay:{directory}", task="pick_place", time_cap=None)
     jobs = ev.plan_replay(directory)
-    pool = sorted(ev.run_trials(setup, jobs, workers=2), key=lambda r: r.index)
+    pool = oracle_trials["pool"]  # the same trials through the local process pool
     cluster = sorted(ev.run_trials(setup, jobs, workers=2, ray="local"), key=lambda r: r.index)
     assert len(pool) == len(cluster) == 2
     for a, b in zip(pool, cluster, strict=True):

@@ -33,16 +33,13 @@ def checkpoint(tiny_checkpoint):
     return tiny_checkpoint
 
 
-def test_the_oracle_redoes_every_demonstration(pick_place_collection, tmp_path):
-    directory, jobs, summaries = pick_place_collection
-    setup = ev.EvalSetup(policy=f"replay:{directory}", task="pick_place")
-    jobs = ev.plan_replay(directory, "pick_place")
-    results = sorted(ev.run_trials(setup, jobs), key=lambda r: r.index)
+def test_the_oracle_redoes_every_demonstration(pick_place_collection, oracle_trials):
+    _, _, summaries = pick_place_collection
+    results, again = oracle_trials["serial"], oracle_trials["pool"]
     demonstrated = {s.index: s.stages for s in summaries}
     assert len(results) == 2
     # The same seeds again, in two worker processes: the same trials, every field but the wall time,
     # and every stage passed (so the comparison covers the stages, not only failures).
-    again = sorted(ev.run_trials(setup, jobs, workers=2), key=lambda r: r.index)
     for first, second in zip(results, again, strict=True):
         assert dc.replace(first, wall_seconds=0.0) == dc.replace(second, wall_seconds=0.0)
     for result in results:

@@ -101,6 +101,8 @@ def test_each_json_is_one_object_and_nothing_else_on_stdout(name, runs, capsys):
         assert out["new_episodes"] == 0
     if name == "bench autonomous":  # its trials end at the cap it was given
         assert out["trial_seconds"] == 0.3
+        # The query's mean is over the timed 0.05 s alone (5 queries at 100 Hz), not the warm-up's.
+        assert out["ensemble_queries_timed"] == {"torch": 5, "onnx": 5}
     if name == "eval":  # eval --compare, with two evaluations to compare (this one, and itself)
         first = runs["eval"][runs["eval"].index("--out") + 1]
         assert cli.main(["eval", "--compare", first, first, "--json"]) == 0

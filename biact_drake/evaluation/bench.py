@@ -11,12 +11,15 @@ from biact_drake.station.config import StationConfig
 
 
 class _TimedPolicy:
-    """Wraps a policy and adds up the wall time of its queries."""
+    """Wraps a policy and adds up the wall time of its queries since the last :meth:`reset`."""
 
     def __init__(self, policy):
         self.policy = policy
         self.chunk_size, self.action_dim, self.cameras = policy.chunk_size, policy.action_dim, policy.cameras
         self.name = getattr(policy, "name", "policy")
+        self.reset()
+
+    def reset(self):
         self.seconds, self.calls = 0.0, 0
 
     def predict(self, state, images):
@@ -46,8 +49,9 @@ def bench_autonomous(
       (softball) for ``duration`` s; the teleop diagram has its scripted operator (a 100 Hz
       Python system), the autonomous one its policy (ditto).
     - the real-time factor of chunk and ensemble mode, per backend;
-    - ensemble mode per 100 Hz step: render (the two images), query (the network) and the rest
-      (simulation at 1 kHz and the system's own work), in ms, per backend;
+    - ensemble mode per 100 Hz step: render (the two images, timed apart), query (the network,
+      its mean over the ``ensemble_queries_timed`` queries of the timed window) and the rest
+      (simulation at 1 kHz and the system's own work: the total less the two), in ms, per backend;
     - trials per minute of an ensembled ``biact-drake eval`` with 1 and ``workers`` processes, per
       backend (the trials end when decided, so a policy that does its job sets their length).
 
@@ -76,7 +80,7 @@ def bench_autonomous(
     policy_path = policy_path or ev.shipped_policy("pick_place")
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
-    step_s, query_ms = {}, {}
+    step_s, query_ms, queries = {}, {}, {}
     try:
         teleop = MakeBilateralStation(config, operator=ScriptedGraspOperator(plan), scene=scene)
         teleop_step = time_per_step(teleop, duration, h)
@@ -90,9 +94,12 @@ def bench_autonomous(
                 station = MakeAutonomousStation(
                     config, policy=timed, execution=ExecutionConfig(mode=mode), scene=scene, cameras=cameras
                 )
-                step_s[backend][mode] = time_per_step(station, duration, h)
+                # The query's mean over the timed window only: the warm-up's first queries set the
+                # backend up (seconds on torch), which the step time leaves out too.
+                step_s[backend][mode] = time_per_step(station, duration, h, on_warm=timed.reset)
                 if mode == "ensemble":
                     query_ms[backend] = 1e3 * timed.seconds / timed.calls
+                    queries[backend] = timed.calls
         render_ms = _render_ms(MakeAutonomousStation(config, scene=scene, cameras=cameras), policy.cameras, rgb_array)
     finally:
         torch.set_num_threads(previous_threads)
@@ -132,6 +139,7 @@ def bench_autonomous(
         "real_time_factor_by_backend": {b: {mode: h / s for mode, s in modes.items()} for b, modes in step_s.items()},
         "ensemble_step_ms": ensemble_step(default),
         "ensemble_step_ms_by_backend": {b: ensemble_step(b) for b in step_s},
+        "ensemble_queries_timed": queries,
         "trials_per_minute": throughput[default],
         "trials_per_minute_by_backend": throughput,
         "trial_seconds": time_cap or ev.TIME_CAP_FACTOR * task.duration_range[1],

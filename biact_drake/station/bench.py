@@ -16,11 +16,14 @@ from biact_drake.station.plant import AddStationPlant
 from biact_drake.station.scenarios import make_scenario
 
 
-def time_per_step(diagram, duration: float, time_step: float, warmup: float = 0.2) -> float:
-    """Wall seconds per simulated step of ``diagram`` over ``duration`` s after a ``warmup``."""
+def time_per_step(diagram, duration: float, time_step: float, warmup: float = 0.2, on_warm=None) -> float:
+    """Wall seconds per simulated step of ``diagram`` over ``duration`` s after a ``warmup``;
+    ``on_warm()``, if given, is called between the two (to start a timer of its own there)."""
     simulator = Simulator(diagram)
     simulator.Initialize()
     simulator.AdvanceTo(warmup)
+    if on_warm is not None:
+        on_warm()
     start = time.perf_counter()
     simulator.AdvanceTo(warmup + duration)
     return (time.perf_counter() - start) / (duration / time_step)

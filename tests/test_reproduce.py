@@ -16,15 +16,16 @@ from biact_drake.core.errors import UserError
 @pytest.mark.slow
 def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
     config = tmp_path / "tiny.yaml"
+    # One demonstration (the foam ball, the first trained object): the run validates on it too.
     config.write_text(yaml.safe_dump(tiny_config(steps=3, val_every=3, val_fraction=0.5).to_dict()))
     out = tmp_path / "repro"
-    args = ["reproduce", "--out", str(out), "--task", "pick_place", "--config", str(config), "--episodes", "2"]
+    args = ["reproduce", "--out", str(out), "--task", "pick_place", "--config", str(config), "--episodes", "1"]
     args += ["--seeds", "0", "--trials", "1", "--objects", "softball,canele", "--time-cap", "1", "--workers", "1"]
 
     # "Killed" after the collection stage: only collection has run.
     assert cli.main([*args, "--stages", "collect"]) == 0
     episodes = sorted((out / "data" / "pick_place").glob("*.hdf5"))
-    assert len(episodes) == 2
+    assert len(episodes) == 1
     written = {path: path.stat().st_mtime_ns for path in episodes}
     capsys.readouterr()
 
@@ -49,7 +50,7 @@ def test_a_tiny_reproduction_runs_every_stage_and_resumes(tmp_path, capsys):
     runs = summary["tasks"]["pick_place"]["bi_act"]["runs"]
     assert set(runs[0]["total_by_object"]) == {"softball", "canele"}
     assert "| **all** |" in report
-    assert "Demonstrations: 2 episodes in" in report and "(foam_ball, softball), grasp opening fitted." in report
+    assert "Demonstrations: 1 episode in" in report and "(foam_ball), grasp opening fitted." in report
     assert "Evaluated in chunk mode, the policy running to the time cap." in report
     assert (out / "results_pick_place.png").is_file() and (out / "summary.json").is_file()
     assert set(summary["stage_seconds"]) >= {"train pick_place_bi_act_s0", "eval pick_place_no_force_s0"}

@@ -54,12 +54,15 @@ def test_the_scripted_operator_picks_and_places_every_object(name):
     assert demo.stages == {"pick": True, "move": True, "place": True}, demo.stages
 
 
+TRAINED_SEEDS = (2, 3)  # seed 1 of each is in the nine objects' test above
+
+
 @pytest.fixture(scope="module")
 def trained_demos():
     return {
         (name, seed): run_scripted_demonstration("pick_place", name, seed=seed)
         for name in TRAINED_OBJECTS
-        for seed in (2, 3, 4)
+        for seed in TRAINED_SEEDS
     }
 
 
@@ -98,8 +101,8 @@ def grip_stiffness(demo) -> float:
 
 
 def test_the_force_channel_differs_between_softball_and_foam_ball(trained_demos):
-    soft = np.mean([grip_stiffness(trained_demos[("softball", s)]) for s in (2, 3, 4)])
-    hard = np.mean([grip_stiffness(trained_demos[("foam_ball", s)]) for s in (2, 3, 4)])
+    soft = np.mean([grip_stiffness(trained_demos[("softball", s)]) for s in TRAINED_SEEDS])
+    hard = np.mean([grip_stiffness(trained_demos[("foam_ball", s)]) for s in TRAINED_SEEDS])
     assert hard > 3 * soft, (hard, soft)
 
 

@@ -446,8 +446,9 @@ def _describe_demonstrations(data: Path) -> str | None:
     openings = sorted({episode["grasp_opening"] for episode in described["episodes"]})
     painted = sum(episode["object_color"] != OWN_COLOR for episode in described["episodes"])
     spread = max(float(np.hypot(*episode["stand_offset"])) for episode in described["episodes"])
+    count = len(described["episodes"])
     return (
-        f"Demonstrations: {len(described['episodes'])} episodes in {data} ({', '.join(described['objects'])}), "
+        f"Demonstrations: {count} episode{'s' if count != 1 else ''} in {data} ({', '.join(described['objects'])}), "
         f"grasp opening {' and '.join(openings)}"
         + (f", {painted} with the object painted a random colour" if painted else "")
         + (f", the stand moved up to {1000 * spread:.0f} mm." if spread else ".")

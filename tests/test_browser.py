@@ -30,7 +30,8 @@ if _missing and os.environ.get("CI"):
     pytest.fail(f"the browser tests cannot run under CI: {_missing}", pytrace=False)
 pytestmark = pytest.mark.skipif(_missing is not None, reason=_missing or "")
 
-VIEW = {"width": 1200, "height": 800}
+# Small enough that software WebGL (SwiftShader) leaves the other test worker its core.
+VIEW = {"width": 900, "height": 600}
 
 
 @pytest.fixture(scope="module")

@@ -78,6 +78,10 @@ def test_wheel_ships_the_models_and_they_load_from_another_directory(installed, 
 
 
 SHIPPED = sorted((ROOT / "models" / "policies").glob("*.pt"))
+SHIPPED_PAIRS = (
+    ("pick_place", "bi_act"), ("pick_place", "no_force"), ("drawer", "bi_act"),
+    ("grip_by_feel", "bi_act"), ("grip_by_feel", "no_force"),
+)  # fmt: skip
 
 
 def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(installed, tmp_path):
@@ -85,7 +89,7 @@ def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(
     evaluated mode; the README's first command (its `biact-drake run`) works there. Whether they
     still do their jobs: tests/test_shipped_policies.py."""
     wheel, target = installed
-    assert {p.name for p in SHIPPED} == {"pick_place_bi_act.pt", "pick_place_no_force.pt", "drawer_bi_act.pt"}
+    assert {p.name for p in SHIPPED} == {f"{task}_{variant}.pt" for task, variant in SHIPPED_PAIRS}
     for path in SHIPPED:
         assert path.stat().st_size <= 20e6, path
     names = set(zipfile.ZipFile(wheel).namelist())
@@ -97,7 +101,7 @@ def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(
         "import json\n"
         "from biact_drake import evaluation as ev\n"
         "from biact_drake.policy.inference import ActPolicy\n"
-        "for task, variant in (('pick_place', 'bi_act'), ('pick_place', 'no_force'), ('drawer', 'bi_act')):\n"
+        f"for task, variant in {SHIPPED_PAIRS!r}:\n"
         "    path = ev.shipped_policy(task, variant)\n"
         "    policy = ActPolicy.load(path, backend='torch')  # loading is checked here, ONNX elsewhere\n"
         "    assert policy.config.use_force == (variant == 'bi_act'), path\n"
@@ -108,7 +112,7 @@ def test_the_shipped_policies_load_from_the_wheel_and_the_readmes_main_job_runs(
     )
     assert result.returncode == 0, result.stderr[-2000:]
     lines = [json.loads(line) for line in result.stdout.splitlines() if line.startswith("{")]
-    assert len(lines) == 3 and all(line["mode"] == "ensemble" for line in lines), lines
+    assert len(lines) == len(SHIPPED_PAIRS) and all(line["mode"] == "ensemble" for line in lines), lines
     assert all(str(target) in line["path"] for line in lines)
 
     # The README's main job, as written there (its `biact-drake run ...` part), from the wheel.

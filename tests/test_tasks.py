@@ -48,13 +48,14 @@ def test_the_nine_objects_are_the_papers():
     assert softball.stiffness < OBJECTS["foam_ball"].stiffness < table_tennis.stiffness
 
 
-@pytest.mark.parametrize("name", PAPER_OBJECTS)
+@pytest.mark.parametrize("name", [name for name in PAPER_OBJECTS if name not in TRAINED_OBJECTS])
 def test_the_scripted_operator_picks_and_places_every_object(name):
+    """The seven unseen objects, seed 1 (the two trained ones, seeds 1-3: the tests below)."""
     demo = run_scripted_demonstration("pick_place", name, seed=1)
     assert demo.stages == {"pick": True, "move": True, "place": True}, demo.stages
 
 
-TRAINED_SEEDS = (2, 3)  # seed 1 of each is in the nine objects' test above
+TRAINED_SEEDS = (1, 2, 3)
 
 
 @pytest.fixture(scope="module")

@@ -59,16 +59,29 @@ def test_a_lost_worker_is_retried_once_then_reported(tmp_path, local_cluster):
     assert doomed.startswith("doomed failed: ") and "Worker" in doomed, doomed
 
 
-def test_bench_ray_prints_one_json_object(pick_place_collection, local_cluster, capsys):
-    """On the cluster already up: the pool, Ray and the pool again, one trial each (the
+def test_bench_ray_prints_one_json_object(pick_place_collection, local_cluster, capsys, tmp_path):
+    """On the cluster already up: the pool, Ray and the pool again, one trial each, replaying the
+    first second of a recorded demonstration (the figures are not checked, only the output; the
     benchmark shuts Ray down at its end, so this runs last in the module)."""
     import json
 
     from biact_drake import cli
+    from biact_drake.data.episodes import read_episode, write_episode
 
-    directory, _, _ = pick_place_collection
+    _, jobs, _ = pick_place_collection
+    episode, n = read_episode(jobs[0].path), 100
+    first_second = dc.replace(
+        episode,
+        follower=episode.follower[:n],
+        action=episode.action[:n],
+        leader=episode.leader[:n],
+        images={camera: frames[:n] for camera, frames in episode.images.items()},
+        plant_positions=None if episode.plant_positions is None else episode.plant_positions[:n],
+        contact_torque=None if episode.contact_torque is None else episode.contact_torque[:n],
+    )
+    write_episode(tmp_path / jobs[0].path.name, first_second)
     capsys.readouterr()  # what Ray printed before (the lost worker above): not this command's output
-    assert cli.main(["bench", "ray", str(directory), "--workers", "2", "--trials", "1", "--json"]) == 0
+    assert cli.main(["bench", "ray", str(tmp_path), "--workers", "2", "--trials", "1", "--json"]) == 0
     out = capsys.readouterr().out
     assert out.count("\n") == 1, out[:2000]
     figures = json.loads(out)

@@ -77,3 +77,26 @@ def test_a_shifts_file_is_drawn_and_variants_with_other_points_are_refused(tmp_p
     other["variants"]["w/o force"][0]["value"] += 1
     with pytest.raises(ValueError, match="must share their points"):
         shifts_table(other)
+
+
+def test_the_papers_total_beside_a_subset_is_its_mean_over_those_objects():
+    """A pick-and-place table of some of the nine objects sets the paper's mean over those
+    objects beside its total, not the paper's nine-object total."""
+    from biact_drake.evaluation.study import PAPER_TOTAL, paper_table
+
+    def record(objects):
+        return {
+            "task": "pick_place",
+            "label": "run",
+            "trials": 5,
+            "eval_seed_set": 2,
+            "success": {"total": 1.0},
+            "success_by_object": {name: {"total": 1.0} for name in objects},
+        }
+
+    subset = ["canele", "glue_jar"]
+    means = [sum(PAPER_TOTAL[name][k] for name in subset) / len(subset) for k in (0, 1)]
+    assert f"| **all** | 100 | {means[0]:.1f} | {means[1]:.1f} |" in paper_table([record(subset)])
+    nine = [f"{sum(p[k] for p in PAPER_TOTAL.values()) / 9:.1f}" for k in (0, 1)]
+    assert nine == ["91.1", "77.8"]  # the paper's own totals
+    assert f"| **all** | 100 | {nine[0]} | {nine[1]} |" in paper_table([record(PAPER_TOTAL)])

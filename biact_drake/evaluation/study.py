@@ -105,8 +105,9 @@ def paper_table(records: Sequence[dict]) -> str:
             cells += [str(v) for v in PAPER_TOTAL.get(name, ("–", "–"))]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     totals = [_percent(record["success"]["total"]) for record in records]
-    if pick_place:
-        totals += [f"{sum(p[k] for p in PAPER_TOTAL.values()) / len(PAPER_TOTAL):.1f}" for k in (0, 1)]
+    if pick_place:  # the paper's mean over this table's objects (all nine: its own total)
+        shown = [PAPER_TOTAL[name] for name in objects if name in PAPER_TOTAL]
+        totals += [f"{sum(p[k] for p in shown) / len(shown):.1f}" if shown else "–" for k in (0, 1)]
     lines.append("| **all** | " + " | ".join(totals) + " |")
     runs = {(r["trials"], r["eval_seed_set"]) for r in records}
     if len(runs) == 1:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -324,6 +325,19 @@ def test_a_breaking_point_sweep_writes_every_output_and_stops_at_the_first_value
     assert plot_shifts(record, tmp_path / "breaking.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["--breaking", str(tmp_path / "b.json"), "the oracle", f"A={out}", f"B={out}"]) == 0
     assert json.loads((tmp_path / "b.json").read_text())["variants"]["B"]["sweeps"][0]["breaking_point"] == 0.04
+    # Gathered after an earlier file (its directories gone): its other sweeps first, this one replaced.
+    earlier = json.loads((tmp_path / "b.json").read_text())
+    for variant in earlier["variants"].values():
+        variant["policy"] = Path(variant["policy"]).name  # as committed: not the sweep's absolute path
+        variant["sweeps"] = [{**variant["sweeps"][0], "sweep": "mass"}, {**variant["sweeps"][0], "breaking_point": 9}]
+    (tmp_path / "earlier.json").write_text(json.dumps(earlier))
+    assert main(["--breaking", str(tmp_path / "c.json"), "", "--keep", str(tmp_path / "earlier.json"),
+                 f"A={out}", f"B={out}"]) == 0  # fmt: skip
+    gathered = json.loads((tmp_path / "c.json").read_text())["variants"]["A"]["sweeps"]
+    assert [s["sweep"] for s in gathered] == ["mass", "object_x"] and gathered[1]["breaking_point"] == 0.04
+    with pytest.raises(ValueError, match="policy"):
+        earlier["variants"]["A"]["policy"] = "other.pt"
+        breaking_record({"A": [out], "B": [out]}, "", earlier)
     with pytest.raises(ValueError, match="not a breaking-point sweep"):
         (out / "sweep.json").write_text(json.dumps({k: v for k, v in sweep.items() if k != "until_below"}))
         breaking_record({"A": [out]}, "")

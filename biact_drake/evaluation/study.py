@@ -265,22 +265,41 @@ def shifts_table(record: dict) -> str:
     return "\n".join(lines)
 
 
-def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str) -> dict:
+def _same_policy(a: str, b: str) -> bool:
+    """Whether two policy paths name one file: equal, or one is the other's tail (a committed file
+    names the policy relative to the checkout, a sweep's directory names it absolutely)."""
+    a_parts, b_parts = Path(a).parts, Path(b).parts
+    n = min(len(a_parts), len(b_parts))
+    return a_parts[-n:] == b_parts[-n:]
+
+
+def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str, kept: dict | None = None) -> dict:
     """The breaking-points file of several variants' sweeps: ``sweeps`` maps each variant's label to
     its ``sweep --until-below`` directories, one per factor (and direction), the same factors in the
     same order for every variant. Per sweep: the factor, the values asked, the points run (success
     per stage and object), the breaking point, and its first value's seeds and code revision (a
-    resumed sweep's values may have run on later commits: each value's results.json has its own)."""
+    resumed sweep's values may have run on later commits: each value's results.json has its own).
+
+    ``kept``, an earlier breaking-points file of the same variants and policies (say the committed
+    one, its sweeps' directories gone with the machine that ran them), goes first: its sweeps stay
+    as they are, except those gathered again here, which the new directories replace."""
     variants, thresholds = {}, set()
+    if kept is not None:
+        thresholds.add(kept["threshold"])
+        if set(kept["variants"]) != set(sweeps):
+            raise ValueError(f"the kept file's variants {sorted(kept['variants'])} are not these: {sorted(sweeps)}")
     for label, directories in sweeps.items():
         policy, rows = None, []
+        if kept is not None:
+            policy = kept["variants"][label]["policy"]
+            rows = list(kept["variants"][label]["sweeps"])
         for directory in map(Path, directories):
             sweep = json.loads((directory / "sweep.json").read_text())
             if "until_below" not in sweep:
                 raise ValueError(f"{directory}: not a breaking-point sweep (run it with --until-below)")
             thresholds.add(sweep["until_below"])
             policy = policy or sweep["policy"]
-            if sweep["policy"] != policy:
+            if not _same_policy(sweep["policy"], policy):
                 raise ValueError(f"{directory}: policy {sweep['policy']}, but {label}'s others ran {policy}")
             # Each value's results lie in its own directory (sweep.value_dir), named in the row.
             first = summary_record(
@@ -290,6 +309,7 @@ def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str) -> dict:
                 {key: row[key] for key in ("value", "trials", "success", "success_by_object")}
                 for row in sweep["values"]
             ]
+            rows = [row for row in rows if row["sweep"] != directory.name]
             rows.append(
                 {
                     "sweep": directory.name,  # e.g. light_down and light_up: one factor, two directions
@@ -423,7 +443,8 @@ def main(args: Sequence[str]) -> int:
     ``... --plot-shifts SHIFTS.json PNG`` draws a shifts (or breaking-points) file; ``... --grips
     OUT.json FIRST N`` measures grip_by_feel's grips on N seeds from FIRST; ``... --grip-probe OUT.json
     NOTE POLICY EPISODE...`` probes whether a policy's τ̂ moves its grip; ``... --breaking OUT.json
-    NOTE LABEL=DIR,DIR... LABEL=DIR,DIR...`` gathers each variant's breaking-point sweeps into one file."""
+    NOTE [--keep EARLIER.json] LABEL=DIR,DIR... LABEL=DIR,DIR...`` gathers each variant's breaking-point
+    sweeps into one file (after an earlier file's, if kept)."""
     if args[:1] == ["--grips"]:
         if len(args) != 4 or not (args[2].isdigit() and args[3].isdigit()):
             print("usage: python -m biact_drake.evaluation.study --grips OUT.json FIRST_SEED COUNT", file=sys.stderr)
@@ -441,14 +462,21 @@ def main(args: Sequence[str]) -> int:
         print(f"wrote {write_grip_probe(args[1], args[3], args[4:], note=args[2])}")
         return 0
     if args[:1] == ["--breaking"]:
-        if len(args) < 4 or not all("=" in a for a in args[3:]):
+        # --keep EARLIER.json, if given, comes before the variants' directories.
+        keep, pairs = (args[4], args[5:]) if args[3:4] == ["--keep"] else (None, args[3:])
+        if len(args) < 4 or not pairs or not all("=" in a for a in pairs) or (keep is not None and "=" in keep):
             print(
-                "usage: python -m biact_drake.evaluation.study --breaking OUT.json NOTE LABEL=DIR,DIR...",
+                "usage: python -m biact_drake.evaluation.study --breaking OUT.json NOTE [--keep EARLIER.json] "
+                "LABEL=DIR,DIR...",
                 file=sys.stderr,
             )
             return 2
-        sweeps = {label: dirs.split(",") for label, _, dirs in (a.partition("=") for a in args[3:])}
-        record = {**breaking_record(sweeps, args[2]), "command": shlex.join(["python", "-m", __spec__.name, *args])}
+        kept = json.loads(Path(keep).read_text()) if keep else None
+        sweeps = {label: dirs.split(",") for label, _, dirs in (a.partition("=") for a in pairs)}
+        record = {
+            **breaking_record(sweeps, args[2], kept),
+            "command": shlex.join(["python", "-m", __spec__.name, *args]),
+        }
         Path(args[1]).write_text(json.dumps(record, indent=1) + "\n")
         print(f"wrote {args[1]}")
         return 0

@@ -9,6 +9,12 @@
 # Resumable: run it again and every sweep keeps its finished trials (--resume). After each factor,
 # both variants' finished sweeps are gathered into OUT_DIR/breaking_shipped_pair.json (the
 # `breaking` table kind's file; `python -m biact_drake.evaluation.study --plot-shifts` draws it).
+# On another machine, with OUT_DIR gone:
+#
+#   KEEP=docs/study/data/breaking_shipped_pair.json docs/study/scripts/breaking_points.sh OUT_DIR
+#
+# keeps that file's factors (neither reruns them nor the baselines, committed beside it) and gathers
+# the rest after them.
 set -euo pipefail
 out=$(realpath -m "${1:?usage: $0 OUT_DIR}")
 biact=${BIACT_DRAKE:-biact-drake}
@@ -34,8 +40,16 @@ sweeps=(
     delay:delay=100,200,400,800
     distractors:distractors=1,2,4
 )
+keep=${KEEP:+$(realpath "$KEEP")}
+# A factor the kept file holds for both variants (none without KEEP).
+kept() { [ -n "$keep" ] && "$python" -c '
+import json, sys
+record = json.load(open(sys.argv[1]))
+sys.exit(not all(sys.argv[2] in [s["sweep"] for s in v["sweeps"]] for v in record["variants"].values()))
+' "$keep" "$1"; }
 # The same trials unshifted first: each variant's baseline on this seed set.
 for variant in bi_act no_force; do
+    [ -n "$keep" ] && break
     echo "== $variant baseline"
     mkdir -p "$out/$variant"
     "$biact" eval --policy "${policies[$variant]}" --task pick_place --objects "$objects" --trials 5 --seed 2 \
@@ -46,6 +60,10 @@ done_sweeps=()
 for entry in "${sweeps[@]}"; do
     name=${entry%%:*}
     vary=${entry#*:}
+    if kept "$name"; then
+        echo "== $name: kept from $keep"
+        continue
+    fi
     for variant in bi_act no_force; do
         echo "== $variant $name ($vary)"
         mkdir -p "$out/$variant"
@@ -62,5 +80,5 @@ for entry in "${sweeps[@]}"; do
     done
     "$python" -m biact_drake.evaluation.study --breaking "$out/breaking_shipped_pair.json" \
         "the shipped pair, ensembled, foam ball, softball, canelé, glue jar and eye-cream jar × 5 trials per value, evaluation seed set 2" \
-        "${args[@]}"
+        ${keep:+--keep "$keep"} "${args[@]}"
 done

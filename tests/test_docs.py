@@ -47,7 +47,7 @@ def test_the_readme_and_the_front_page_stay_short():
 
 
 def test_a_breaking_table_says_where_each_variant_broke_or_how_far_it_held():
-    from biact_drake.evaluation.study import breaking_table
+    from biact_drake.evaluation.breaking import breaking_table
 
     def sweep(totals, point):
         values = [0.5, 0.25, 0.1][: len(totals)]

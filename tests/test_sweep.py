@@ -292,7 +292,9 @@ def test_a_breaking_point_sweep_writes_every_output_and_stops_at_the_first_value
 ):
     """The oracle redoes the foam ball's demonstration where it was recorded, and misses it 4 cm
     further out (it grasps where the ball was): the sweep stops there and never runs 8 cm."""
-    from biact_drake.evaluation.study import breaking_record, breaking_table, main, plot_shifts
+    from biact_drake.evaluation.breaking import breaking_record, breaking_table, shift_points
+    from biact_drake.evaluation.study import main, plot_shifts
+    from biact_drake.evaluation.sweep import unshifted_value
 
     directory, _, _ = pick_place_collection
     out = tmp_path / "object_x"
@@ -325,6 +327,18 @@ def test_a_breaking_point_sweep_writes_every_output_and_stops_at_the_first_value
     assert plot_shifts(record, tmp_path / "breaking.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["--breaking", str(tmp_path / "b.json"), "the oracle", f"A={out}", f"B={out}"]) == 0
     assert json.loads((tmp_path / "b.json").read_text())["variants"]["B"]["sweeps"][0]["breaking_point"] == 0.04
+    # With each variant's unshifted run (here the sweep's own value 0): the table says it, and the
+    # figure's curves start from it at the factor's unshifted value.
+    baseline = str(out / "object_x_0" / "results.json")
+    assert main(["--breaking", str(tmp_path / "b.json"), "the oracle", "--baseline", f"A={baseline}",
+                 f"A={out}", f"B={out}"]) == 0  # fmt: skip
+    with_baseline = json.loads((tmp_path / "b.json").read_text())
+    assert with_baseline["variants"]["A"]["baseline"]["success"]["total"] == 1.0
+    assert "baseline" not in with_baseline["variants"]["B"]
+    assert breaking_table(with_baseline).endswith("Unshifted: A 100 %.")
+    first = shift_points(with_baseline)["variants"]["A"][0]
+    assert (first["value"], first["trials"]) == (unshifted_value("object_x"), 1) == (0.0, 1)
+    assert unshifted_value("light") == unshifted_value("mass") == 1.0
     # Gathered after an earlier file (its directories gone): its other sweeps first, this one replaced.
     earlier = json.loads((tmp_path / "b.json").read_text())
     for variant in earlier["variants"].values():
@@ -333,8 +347,9 @@ def test_a_breaking_point_sweep_writes_every_output_and_stops_at_the_first_value
     (tmp_path / "earlier.json").write_text(json.dumps(earlier))
     assert main(["--breaking", str(tmp_path / "c.json"), "", "--keep", str(tmp_path / "earlier.json"),
                  f"A={out}", f"B={out}"]) == 0  # fmt: skip
-    gathered = json.loads((tmp_path / "c.json").read_text())["variants"]["A"]["sweeps"]
-    assert [s["sweep"] for s in gathered] == ["mass", "object_x"] and gathered[1]["breaking_point"] == 0.04
+    gathered = json.loads((tmp_path / "c.json").read_text())["variants"]["A"]
+    assert [s["sweep"] for s in gathered["sweeps"]] == ["mass", "object_x"]
+    assert gathered["sweeps"][1]["breaking_point"] == 0.04 and gathered["baseline"]["trials"] == 1  # kept
     with pytest.raises(ValueError, match="policy"):
         earlier["variants"]["A"]["policy"] = "other.pt"
         breaking_record({"A": [out], "B": [out]}, "", earlier)

@@ -103,7 +103,7 @@ def _stopped_done(results: Sequence[TrialResult]) -> dict | None:
 
 def write_results(out: str | Path, results: Sequence[TrialResult], summary: dict, meta: dict) -> dict[str, Path]:
     """results.json (per trial and summary), results.md and results.csv (the paper's layout),
-    results.png, and summary.json (the small summary docs cite, :mod:`biact_drake.evaluation.study`)."""
+    results.png, and summary.json (the small summary docs cite, :mod:`biact_drake.evaluation.summary`)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = sorted(results, key=lambda r: r.index)
@@ -125,7 +125,7 @@ def write_results(out: str | Path, results: Sequence[TrialResult], summary: dict
             writer.writerow([name, summary["trials_by_object"][name], *(f"{rates[s]:.3f}" for s in stages)])
         writer.writerow(["all", summary["trials"], *(f"{summary['success'][s]:.3f}" for s in stages)])
     results_figure(summary, title=title).savefig(paths["png"], dpi=100)
-    from biact_drake.evaluation.study import SUMMARY_JSON, summary_record
+    from biact_drake.evaluation.summary import SUMMARY_JSON, summary_record
 
     paths["summary"] = out / SUMMARY_JSON
     paths["summary"].write_text(json.dumps(summary_record(payload), indent=1) + "\n")

@@ -31,13 +31,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_load_typed
-
-from biact_drake.autonomy.config import ExecutionConfig
+from biact_drake.evaluation.breaking import breaking_record, breaking_table, shift_points
 from biact_drake.evaluation.grips import grip_probe_table, grips_table, write_grip_probe, write_grips
-from biact_drake.evaluation.planning import EVAL_SEED_BASE
+from biact_drake.evaluation.summary import percent, summary_record
 
-SUMMARY_JSON = "summary.json"
 # The Bi-ACT paper's results (success %, total over the stages), Bi-ACT / w/o force.
 PAPER_TOTAL = {
     "softball": (100, 80),
@@ -54,38 +51,6 @@ PAPER_DRAWER = 100  # % at every stage, Bi-ACT, 5 trials
 _MARKER = re.compile(r"(<!-- table: (\w+) ([^>]*?) -->\n)(.*?)(<!-- /table -->)", re.S)
 
 
-def summary_record(payload: dict, *, source: str = "measured") -> dict:
-    """The small summary of an evaluation's ``results.json`` payload (meta, summary, trials)."""
-    meta, summary, trials = payload["meta"], payload["summary"], payload.get("trials", [])
-    text = meta.get("execution_config")
-    mode = yaml_load_typed(schema=ExecutionConfig, data=text).mode if text else "chunk"
-    seeds = sorted({int(trial["seed"]) for trial in trials})
-    record = {
-        "label": meta.get("label"),
-        "policy": meta.get("policy"),
-        "task": summary["task"],
-        "mode": mode,
-        "eval_seed_set": meta.get("seed"),
-        "trial_seeds": [seeds[0], seeds[-1]] if seeds else [],
-        "trials": summary["trials"],
-        "git_revision": meta.get("git_revision"),
-        "versions": {key: meta.get(key) for key in ("drake", "torch", "python", "machine")},
-        "source": source,
-    }
-    keep = ("success", "success_by_object", "trials_by_object", "held_steps", "rate_limited_steps")
-    keep += ("max_current_ratio", "min_joint_margin_rad", "mean_duration_s", "undone", "stopped_done")
-    keep += ("stopped_broken", "wall_seconds", "trials_per_minute", "failed_trials")
-    record.update({key: summary[key] for key in keep if key in summary})
-    # An evaluation before meta recorded the set (not the oracle's: its seeds are the episodes').
-    if record["eval_seed_set"] is None and seeds and seeds[0] >= EVAL_SEED_BASE:
-        record["eval_seed_set"] = (seeds[0] - EVAL_SEED_BASE) // 100000
-    return record
-
-
-def _percent(rate: float) -> str:
-    return f"{100 * rate:.0f}"
-
-
 def paper_table(records: Sequence[dict]) -> str:
     """Total success (%) per object, one column per record (its label), the paper's beside them."""
     task = {record["task"] for record in records}
@@ -99,12 +64,12 @@ def paper_table(records: Sequence[dict]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name in objects:
         cells = [
-            _percent(r["success_by_object"][name]["total"]) if name in r["success_by_object"] else "–" for r in records
+            percent(r["success_by_object"][name]["total"]) if name in r["success_by_object"] else "–" for r in records
         ]
         if pick_place:
             cells += [str(v) for v in PAPER_TOTAL.get(name, ("–", "–"))]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    totals = [_percent(record["success"]["total"]) for record in records]
+    totals = [percent(record["success"]["total"]) for record in records]
     if pick_place:  # the paper's mean over this table's objects (all nine: its own total)
         shown = [PAPER_TOTAL[name] for name in objects if name in PAPER_TOTAL]
         totals += [f"{sum(p[k] for p in shown) / len(shown):.1f}" if shown else "–" for k in (0, 1)]
@@ -130,10 +95,10 @@ def stages_table(record: dict) -> str:
     ]
     for name, rates in record["success_by_object"].items():
         lines.append(
-            f"| {name} | {record['trials_by_object'][name]} | " + " | ".join(_percent(rates[s]) for s in stages) + " |"
+            f"| {name} | {record['trials_by_object'][name]} | " + " | ".join(percent(rates[s]) for s in stages) + " |"
         )
     lines.append(
-        f"| **all** | {record['trials']} | " + " | ".join(_percent(record["success"][s]) for s in stages) + " |"
+        f"| **all** | {record['trials']} | " + " | ".join(percent(record["success"][s]) for s in stages) + " |"
     )
     return "\n".join(lines)
 
@@ -150,7 +115,7 @@ def seeds_table(groups: Sequence[Sequence[dict]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
 
     def cells(rates):
-        return [" / ".join(_percent(rate) for rate in rates), f"{100 * sum(rates) / len(rates):.1f}"]
+        return [" / ".join(percent(rate) for rate in rates), f"{100 * sum(rates) / len(rates):.1f}"]
 
     for name in objects:
         row = [name]
@@ -259,118 +224,10 @@ def shifts_table(record: dict) -> str:
             point = record["variants"][variant][k]
             if (point["factor"], point["value"], point["trials"]) != (factor, value, trials):
                 raise ValueError(f"{variant}'s point {k} is not {factor}={value}: the variants must share their points")
-            cells += [_percent(point["success"]["pick"]), _percent(point["success"]["place"])]
+            cells += [percent(point["success"]["pick"]), percent(point["success"]["place"])]
         lines.append(f"| {factor} | {value:g} | {trials} | " + " | ".join(cells) + " |")
     lines += ["", f"Success (%): {record['note']}."]
     return "\n".join(lines)
-
-
-def _same_policy(a: str, b: str) -> bool:
-    """Whether two policy paths name one file: equal, or one is the other's tail (a committed file
-    names the policy relative to the checkout, a sweep's directory names it absolutely)."""
-    a_parts, b_parts = Path(a).parts, Path(b).parts
-    n = min(len(a_parts), len(b_parts))
-    return a_parts[-n:] == b_parts[-n:]
-
-
-def breaking_record(sweeps: dict[str, Sequence[str | Path]], note: str, kept: dict | None = None) -> dict:
-    """The breaking-points file of several variants' sweeps: ``sweeps`` maps each variant's label to
-    its ``sweep --until-below`` directories, one per factor (and direction), the same factors in the
-    same order for every variant. Per sweep: the factor, the values asked, the points run (success
-    per stage and object), the breaking point, and its first value's seeds and code revision (a
-    resumed sweep's values may have run on later commits: each value's results.json has its own).
-
-    ``kept``, an earlier breaking-points file of the same variants and policies (say the committed
-    one, its sweeps' directories gone with the machine that ran them), goes first: its sweeps stay
-    as they are, except those gathered again here, which the new directories replace."""
-    variants, thresholds = {}, set()
-    if kept is not None:
-        thresholds.add(kept["threshold"])
-        if set(kept["variants"]) != set(sweeps):
-            raise ValueError(f"the kept file's variants {sorted(kept['variants'])} are not these: {sorted(sweeps)}")
-    for label, directories in sweeps.items():
-        policy, rows = None, []
-        if kept is not None:
-            policy = kept["variants"][label]["policy"]
-            rows = list(kept["variants"][label]["sweeps"])
-        for directory in map(Path, directories):
-            sweep = json.loads((directory / "sweep.json").read_text())
-            if "until_below" not in sweep:
-                raise ValueError(f"{directory}: not a breaking-point sweep (run it with --until-below)")
-            thresholds.add(sweep["until_below"])
-            policy = policy or sweep["policy"]
-            if not _same_policy(sweep["policy"], policy):
-                raise ValueError(f"{directory}: policy {sweep['policy']}, but {label}'s others ran {policy}")
-            # Each value's results lie in its own directory (sweep.value_dir), named in the row.
-            first = summary_record(
-                json.loads((directory / sweep["values"][0]["directory"] / "results.json").read_text())
-            )
-            points = [
-                {key: row[key] for key in ("value", "trials", "success", "success_by_object")}
-                for row in sweep["values"]
-            ]
-            rows = [row for row in rows if row["sweep"] != directory.name]
-            rows.append(
-                {
-                    "sweep": directory.name,  # e.g. light_down and light_up: one factor, two directions
-                    "factor": sweep["factor"],
-                    "label": sweep["label"],
-                    "values_asked": sweep["values_asked"],
-                    "breaking_point": sweep["breaking_point"],
-                    "objects": list(first["trials_by_object"]),
-                    **{key: first[key] for key in ("task", "mode", "eval_seed_set", "trial_seeds", "git_revision")},
-                    "points": points,
-                }
-            )
-        variants[label] = {"policy": policy, "sweeps": rows}
-    if len(thresholds) != 1:
-        raise ValueError(f"the sweeps stop at different rates ({sorted(thresholds)}): one threshold per file")
-    asked = {label: [(row["factor"], row["values_asked"]) for row in v["sweeps"]] for label, v in variants.items()}
-    if len({json.dumps(a) for a in asked.values()}) != 1:
-        raise ValueError(f"the variants must sweep the same factors and values in the same order: {asked}")
-    return {"threshold": thresholds.pop(), "note": note, "variants": variants}
-
-
-def breaking_table(record: dict) -> str:
-    """A breaking-points file: per sweep the values asked and, per variant, the first value whose
-    total success fell below the threshold (with that success), or how far it held."""
-    variants = list(record["variants"])
-    threshold = _percent(record["threshold"])
-    lines = ["| factor | values | " + " | ".join(variants) + " |", "|" + "---|" * (2 + len(variants))]
-    for k, first in enumerate(record["variants"][variants[0]]["sweeps"]):
-        cells = []
-        for variant in variants:
-            sweep = record["variants"][variant]["sweeps"][k]
-            point = sweep["breaking_point"]
-            if point is None:
-                cells.append(f"held to {sweep['points'][-1]['value']:g}")
-            else:
-                below = next(p for p in sweep["points"] if p["value"] == point)
-                cells.append(f"**{point:g}** ({_percent(below['success']['total'])})")
-        values = ", ".join(f"{v:g}" for v in first["values_asked"])
-        name = first["label"] if first["sweep"] == first["factor"] else f"{first['label']} [{first['sweep']}]"
-        lines.append(f"| {name} | {values} | " + " | ".join(cells) + " |")
-    trials = sorted({p["trials"] for v in record["variants"].values() for s in v["sweeps"] for p in s["points"]})
-    lines += [
-        "",
-        f"Breaking point: the first value, from the mildest out, at which total success falls below "
-        f"{threshold} % (in brackets); {'/'.join(map(str, trials))} trials per value; {record['note']}.",
-    ]
-    return "\n".join(lines)
-
-
-def shift_points(record: dict) -> dict:
-    """A breaking-points file as a shifts file's points (factor, value, trials, success per variant),
-    for the figure; a shifts file as it is."""
-    if "threshold" not in record:
-        return record
-    return {
-        "threshold": record["threshold"],
-        "variants": {
-            label: [{"factor": s["factor"], **p} for s in variant["sweeps"] for p in s["points"]]
-            for label, variant in record["variants"].items()
-        },
-    }
 
 
 KINDS = {
@@ -443,8 +300,8 @@ def main(args: Sequence[str]) -> int:
     ``... --plot-shifts SHIFTS.json PNG`` draws a shifts (or breaking-points) file; ``... --grips
     OUT.json FIRST N`` measures grip_by_feel's grips on N seeds from FIRST; ``... --grip-probe OUT.json
     NOTE POLICY EPISODE...`` probes whether a policy's τ̂ moves its grip; ``... --breaking OUT.json
-    NOTE [--keep EARLIER.json] LABEL=DIR,DIR... LABEL=DIR,DIR...`` gathers each variant's breaking-point
-    sweeps into one file (after an earlier file's, if kept)."""
+    NOTE [--keep EARLIER.json] [--baseline LABEL=RESULTS.json ...] LABEL=DIR,DIR... LABEL=DIR,DIR...``
+    gathers each variant's breaking-point sweeps into one file (after an earlier file's, if kept)."""
     if args[:1] == ["--grips"]:
         if len(args) != 4 or not (args[2].isdigit() and args[3].isdigit()):
             print("usage: python -m biact_drake.evaluation.study --grips OUT.json FIRST_SEED COUNT", file=sys.stderr)
@@ -462,19 +319,30 @@ def main(args: Sequence[str]) -> int:
         print(f"wrote {write_grip_probe(args[1], args[3], args[4:], note=args[2])}")
         return 0
     if args[:1] == ["--breaking"]:
-        # --keep EARLIER.json, if given, comes before the variants' directories.
-        keep, pairs = (args[4], args[5:]) if args[3:4] == ["--keep"] else (None, args[3:])
-        if len(args) < 4 or not pairs or not all("=" in a for a in pairs) or (keep is not None and "=" in keep):
+        keep, baselines, pairs, rest = None, {}, [], list(args[3:])
+        while rest:
+            arg = rest.pop(0)
+            if arg in ("--keep", "--baseline") and rest:
+                value = rest.pop(0)
+                if arg == "--keep":
+                    keep = value
+                else:
+                    label, _, path = value.partition("=")
+                    payload = json.loads(Path(path).read_text())
+                    baselines[label] = summary_record(payload) if "summary" in payload else payload
+            else:
+                pairs.append(arg)
+        if len(args) < 4 or not pairs or not all("=" in a for a in pairs):
             print(
                 "usage: python -m biact_drake.evaluation.study --breaking OUT.json NOTE [--keep EARLIER.json] "
-                "LABEL=DIR,DIR...",
+                "[--baseline LABEL=RESULTS.json ...] LABEL=DIR,DIR...",
                 file=sys.stderr,
             )
             return 2
         kept = json.loads(Path(keep).read_text()) if keep else None
-        sweeps = {label: dirs.split(",") for label, _, dirs in (a.partition("=") for a in pairs)}
+        sweeps = {label: [d for d in dirs.split(",") if d] for label, _, dirs in (a.partition("=") for a in pairs)}
         record = {
-            **breaking_record(sweeps, args[2], kept),
+            **breaking_record(sweeps, args[2], kept, baselines),
             "command": shlex.join(["python", "-m", __spec__.name, *args]),
         }
         Path(args[1]).write_text(json.dumps(record, indent=1) + "\n")

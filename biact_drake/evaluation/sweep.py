@@ -60,6 +60,15 @@ FACTORS = {
 }
 
 
+# Each factor's value that leaves the station as it is (0 for the offsets, the noise, the delay
+# and the counts); a breaking-point figure starts each factor's curve there, at the baseline.
+UNSHIFTED = {"light": 1.0, "mass": 1.0}
+
+
+def unshifted_value(name: str) -> float:
+    return UNSHIFTED.get(name, 0.0)
+
+
 def parse_vary(text: str) -> tuple[str, list[float]]:
     """``NAME=v1,v2,...`` → (name, values)."""
     name, _, values = text.partition("=")

@@ -13,7 +13,7 @@
 #
 #   KEEP=docs/study/data/breaking_shipped_pair.json docs/study/scripts/breaking_points.sh OUT_DIR
 #
-# keeps that file's factors (neither reruns them nor the baselines, committed beside it) and gathers
+# keeps that file's factors and baselines (reruns neither) and gathers
 # the rest after them.
 set -euo pipefail
 out=$(realpath -m "${1:?usage: $0 OUT_DIR}")
@@ -74,6 +74,9 @@ for entry in "${sweeps[@]}"; do
     done
     done_sweeps+=("$name")
     args=()
+    for variant in bi_act no_force; do
+        [ -n "$keep" ] || args+=(--baseline "${labels[$variant]}=$out/$variant/baseline/results.json")
+    done
     for variant in bi_act no_force; do
         dirs=$(printf '%s,' "${done_sweeps[@]/#/$out/$variant/}")
         args+=("${labels[$variant]}=${dirs%,}")

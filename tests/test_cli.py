@@ -189,7 +189,9 @@ def test_collect_plans_random_object_colors_on_request(monkeypatch, tmp_path):
     for coloring in ("own", "random"):
         assert cli.main(["collect", "--out", str(tmp_path), "--episodes", "2", "--object-colors", coloring]) == 2
     assert cli.main(["collect", "--out", str(tmp_path), "--episodes", "2", "--stand-spread", "0.03"]) == 2
-    own, random, spread = planned
+    assert cli.main(["collect", "--out", str(tmp_path), "--episodes", "2", "--nudge", "20"]) == 2
+    own, random, spread, nudged = planned
+    assert [job.nudge_mm for job in own] == [0.0, 0.0] and all(0 < job.nudge_mm <= 20 for job in nudged)
     assert [job.object_color for job in own] == [None, None]
     assert all(job.object_color is not None for job in random)
     assert [job.stand_offset for job in own] == [(0.0, 0.0)] * 2 and all(any(job.stand_offset) for job in spread)

@@ -295,3 +295,41 @@ def test_a_stand_spread_moves_each_demonstrations_stand_and_the_oracle_redoes_it
     setup = ev.EvalSetup(policy=f"replay:{tmp_path}", task="pick_place")
     (result,) = ev.run_trials(setup, ev.plan_replay(tmp_path, "pick_place"))
     assert result.total, result.stages
+
+
+def test_a_nudged_collection_re_grasps_each_object_where_it_went_and_the_oracle_redoes_it_nudged(tmp_path):
+    """``nudge_mm``: each episode's object is nudged with its stand during the approach (up to the
+    collection's distance, from the seed and index) and the operator re-grasps it where it went:
+    the demonstration still places it (an operator blind to a 30 mm nudge grasps air on all nine
+    objects: docs/study/12), the file records the nudge, and the oracle, redoing the episode, is
+    nudged the same way (it places too; not nudged, the replayed leader would grasp air)."""
+    from biact_drake import evaluation as ev
+    from biact_drake.data.collect import plan_collection
+    from biact_drake.data.replay import scene_for_episode
+    from biact_drake.station.builders import MakeBilateralStation
+    from biact_drake.tasks.disturbances import STAND_JOINT
+
+    plan = plan_collection("pick_place", ["foam_ball"], 8, tmp_path, nudge_mm=30)
+    nudges = [job.nudge_mm for job in plan]
+    assert len(set(nudges)) == 8 and 0 <= min(nudges) and max(nudges) <= 30
+    assert [job.nudge_mm for job in plan_collection("pick_place", ["foam_ball"], 8, tmp_path, nudge_mm=30)] == nudges
+    with pytest.raises(ValueError, match="the drawer task's operator does not follow a nudge"):
+        plan_collection("drawer", ["foam_ball"], 1, tmp_path, nudge_mm=10)
+    with pytest.raises(ValueError, match=r"--nudge must be in \[0, 40\] mm"):
+        plan_collection("pick_place", ["foam_ball"], 1, tmp_path, nudge_mm=-1)
+
+    far = max(plan, key=lambda job: job.nudge_mm)
+    assert far.nudge_mm > 20
+    (summary,) = collect([far], StationConfig(), CameraConfig(height=48, width=64))
+    assert all(summary.stages.values()), summary.stages
+    episode = read_episode(far.path, images=False)
+    assert float(episode.attrs["nudge_mm"]) == far.nudge_mm
+    # The replay's scene has the stand's slide, and the recorded stand moved by the nudge.
+    plant = MakeBilateralStation(StationConfig(), scene=scene_for_episode(episode.attrs)).GetSubsystemByName("plant")
+    start = plant.GetJointByName(STAND_JOINT).position_start()
+    moved = episode.plant_positions[-1, start : start + 2] - episode.plant_positions[0, start : start + 2]
+    assert np.linalg.norm(moved) == pytest.approx(far.nudge_mm / 1000, abs=1e-3)
+
+    setup = ev.EvalSetup(policy=f"replay:{tmp_path}", task="pick_place")
+    (result,) = ev.run_trials(setup, ev.plan_replay(tmp_path, "pick_place"))
+    assert result.total, result.stages

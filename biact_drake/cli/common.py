@@ -277,6 +277,17 @@ def add_stand_spread(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_nudge(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--nudge",
+        type=float,
+        default=0.0,
+        metavar="MM",
+        help="nudge each demonstration's object (with its stand) during the approach by a distance drawn "
+        "from [0, MM] mm, the operator re-grasping it where it went (default 0: no nudge)",
+    )
+
+
 # Numeric flags checked before any command runs: one line naming the flag, never a traceback.
 POSITIVE_FLAGS = (
     "duration",

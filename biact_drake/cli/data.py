@@ -9,6 +9,7 @@ from pathlib import Path
 from biact_drake.cli.common import (
     add_grasp_opening,
     add_job_arguments,
+    add_nudge,
     add_object_colors,
     add_stand_spread,
     cameras_of_size,
@@ -43,6 +44,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
             args.grasp_opening,
             args.object_colors,
             args.stand_spread,
+            args.nudge,
         )
     except ValueError as error:
         print(f"biact-drake collect: {error}", file=sys.stderr)
@@ -117,6 +119,7 @@ def add_parsers(subparsers) -> None:
     add_grasp_opening(collect)
     add_object_colors(collect)
     add_stand_spread(collect)
+    add_nudge(collect)
     collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     collect.add_argument("--json", action="store_true")
     collect.set_defaults(func=cmd_collect)

@@ -11,6 +11,7 @@ from biact_drake.cli.common import (
     add_execution_arguments,
     add_grasp_opening,
     add_job_arguments,
+    add_nudge,
     add_object_color,
     add_object_colors,
     add_stand_spread,
@@ -252,6 +253,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         grasp_opening=args.grasp_opening,
         object_colors=args.object_colors,
         stand_spread=args.stand_spread,
+        nudge_mm=args.nudge,
         trials=trials,
         objects=objects,
         steps=args.steps,
@@ -400,6 +402,7 @@ def add_parsers(subparsers) -> None:
     add_grasp_opening(repro)
     add_object_colors(repro)
     add_stand_spread(repro)
+    add_nudge(repro)
     repro.add_argument(
         "--trials", type=int, default=10, help="pick-and-place (and grip_by_feel) trials per object (default: 10)"
     )

@@ -16,6 +16,13 @@ With a ``stand_spread`` of R metres each episode's stand, with the object on it 
 operator's approach, is moved by an offset drawn uniformly from the disc of radius R (from the
 collection seed and the episode index; recorded as ``stand_offset``): demonstrations that start
 from other places, for a policy that has to find the object rather than remember where it was.
+
+With a ``nudge`` of N mm each episode's object is nudged with its stand during the approach by a
+distance drawn uniformly from [0, N] mm (from the collection seed and the episode index; recorded
+as ``nudge_mm``), in the direction and at the moment an evaluation's nudge of the episode's seed
+has, and the scripted operator re-grasps it where it went
+(:func:`biact_drake.tasks.pick_place.make_pick_place_plan`): demonstrations of following a moved
+object.
 """
 
 from __future__ import annotations
@@ -50,6 +57,8 @@ OBJECT_COLORINGS = ("own", "random")
 RANDOM_COLOR_RANGE = (0.1, 1.0)
 # The largest stand spread a collection takes (m): the arm's reach about the stand.
 MAX_STAND_SPREAD = 0.05
+# The largest nudge a collection takes (mm): the re-grasp is checked to 30 mm on the nine objects.
+MAX_NUDGE_MM = 40.0
 
 
 @dc.dataclass(frozen=True)
@@ -62,6 +71,7 @@ class EpisodeJob:
     grasp_opening: str = "fitted"  # how the scripted operator opens the gripper (pick_place.GRASP_OPENINGS)
     object_color: tuple[float, float, float] | None = None  # painted in the images; None: the object's own
     stand_offset: tuple[float, float] = (0.0, 0.0)  # m, world x and y: where the stand is moved
+    nudge_mm: float = 0.0  # the object nudged this far during the approach, the operator following it
 
 
 @dc.dataclass
@@ -90,6 +100,7 @@ def plan_collection(
     grasp_opening: str = "fitted",
     object_colors: str = "own",
     stand_spread: float = 0.0,
+    nudge_mm: float = 0.0,
 ) -> list[EpisodeJob]:
     spec = get_task(task)
     check_objects(objects)
@@ -101,14 +112,30 @@ def plan_collection(
     check_stand_spread(stand_spread)
     if stand_spread:
         spec.check_stand_moves("--stand-spread")
+    check_nudge(nudge_mm)
+    if nudge_mm:
+        spec.check_follows_nudge("--nudge")
     jobs = []
     for i in range(episodes):
         name = objects[i % len(objects)]
         path = Path(out) / f"episode_{i:03d}_{name}.hdf5"
         color = random_object_color(seed, i) if object_colors == "random" else None
         offset = random_stand_offset(seed, i, stand_spread) if stand_spread else (0.0, 0.0)
-        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening, color, offset))
+        nudge = random_nudge(seed, i, nudge_mm) if nudge_mm else 0.0
+        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening, color, offset, nudge))
     return jobs
+
+
+def check_nudge(nudge_mm: float, error: type[Exception] = ValueError) -> None:
+    if not (np.isfinite(nudge_mm) and 0.0 <= nudge_mm <= MAX_NUDGE_MM):
+        raise error(f"--nudge must be in [0, {MAX_NUDGE_MM:g}] mm, got {nudge_mm}")
+
+
+def random_nudge(seed: int, index: int, nudge_mm: float) -> float:
+    """How far episode ``index`` of a collection with ``seed`` nudges its object: uniform in
+    [0, ``nudge_mm``] mm, rounded to 0.1 mm (so that it reads back from the episode file exactly)."""
+    rng = np.random.default_rng([seed, index, 2])  # apart from the colour's and the stand's draws
+    return round(float(rng.uniform(0.0, nudge_mm)), 1)
 
 
 def check_stand_spread(spread: float, error: type[Exception] = ValueError) -> None:
@@ -145,6 +172,7 @@ def job_attributes(job: EpisodeJob, config: StationConfig, cameras: CameraConfig
         "grasp_opening": job.grasp_opening,
         "object_color": OWN_COLOR if job.object_color is None else list(job.object_color),
         "stand_offset": list(job.stand_offset),
+        "nudge_mm": float(job.nudge_mm),
         "record_rate_hz": recorder.record_rate_hz,
         "force_filter_cutoff_hz": recorder.force_filter_cutoff_hz,
         "station_config": yaml_dump_typed(config),
@@ -206,6 +234,7 @@ def _record(args: tuple[EpisodeJob, StationConfig, CameraConfig, RecorderConfig]
         grasp_opening=job.grasp_opening,
         object_color=job.object_color,
         stand_offset=job.stand_offset,
+        nudge_mm=job.nudge_mm,
     )
     write_episode(job.path, demo.episode)
     return EpisodeSummary(

@@ -31,8 +31,15 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from biact_drake.autonomy.station import MakeAutonomousStation
 from biact_drake.core.config import NUM_JOINTS, load_config
+from biact_drake.core.errors import UserError
 from biact_drake.data.config import RecorderConfig
-from biact_drake.data.episodes import EPISODE_SUFFIX, episode_stand_offset, read_episode, write_episode
+from biact_drake.data.episodes import (
+    EPISODE_SUFFIX,
+    episode_stand_offset,
+    episode_trial_perturbations,
+    read_episode,
+    write_episode,
+)
 from biact_drake.evaluation.planning import TrialJob
 from biact_drake.evaluation.setup import EvalSetup, check_cameras, load_policy
 from biact_drake.station.config import CameraConfig
@@ -178,6 +185,11 @@ def run_trial(setup: EvalSetup, job: TrialJob, policy=None, *, meshcat=None) -> 
         # The oracle redoes the episode where it was recorded: its stand moved, the object with it.
         moved = [a + b for a, b in zip(perturbation.object_offset, offset, strict=True)]
         perturbation = dc.replace(perturbation, object_offset=moved)
+    if demonstration is not None and (nudge_mm := episode_trial_perturbations(demonstration.attrs)[0]) > 0:
+        # ... and nudged as it was (the same seed: the same direction and moment).
+        if perturbation.nudge_mm > 0:
+            raise UserError("the oracle's episode was nudged in its recording: it takes no nudge on top")
+        perturbation = dc.replace(perturbation, nudge_mm=nudge_mm)
     pose = task.object_pose(job.object_name, job.seed, config.initial_positions)
     scene, scene_forces = trial_scene(task, job, pose, perturbation)
     builder = DiagramBuilder()

@@ -53,11 +53,19 @@ class Task:
     # Whether make_plan takes a ``stand_offset`` (the stand moved, the operator's approach with it)
     # and make_scene a ``stand_xy``: collections with a stand spread (``collect --stand-spread``).
     moves_stand: bool = False
+    # Whether make_plan takes a ``nudge`` (the object nudged during the approach, the operator
+    # re-grasping it where it went): collections of nudged demonstrations (``collect --nudge``).
+    follows_nudge: bool = False
 
     def check_stand_moves(self, what: str = "a stand offset") -> None:
         """A ValueError unless this task's stand moves (``moves_stand``): for ``what`` asks it to."""
         if not self.moves_stand:
             raise ValueError(f"the {self.name} task's stand does not move: it takes no {what}")
+
+    def check_follows_nudge(self, what: str = "a nudge") -> None:
+        """A ValueError unless this task's operator follows a nudge (``follows_nudge``)."""
+        if not self.follows_nudge:
+            raise ValueError(f"the {self.name} task's operator does not follow a nudge: it takes no {what}")
 
     def objects_to_evaluate(self, text: str | None = None) -> list[str]:
         """The objects of ``--objects``: ``all`` (the task's all, by default the paper's nine),
@@ -121,6 +129,7 @@ TASKS: dict[str, Task] = {
         pick_place.pick_place_scene,
         None,
         moves_stand=True,
+        follows_nudge=True,
     ),
     "drawer": Task(
         "drawer",
@@ -146,6 +155,7 @@ TASKS: dict[str, Task] = {
         all_objects=grip_by_feel.MEMBERS,
         judges_grip=True,
         moves_stand=True,
+        follows_nudge=True,
     ),
 }
 

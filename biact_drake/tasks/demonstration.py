@@ -16,7 +16,9 @@ from pydrake.systems.primitives import LogVectorOutput
 from biact_drake.station.builders import MakeBilateralStation
 from biact_drake.station.config import CameraConfig, StationConfig
 from biact_drake.tasks import get_task, judge_run
+from biact_drake.tasks.disturbances import NUDGE_SECONDS, NudgeForces, combined_forces, nudge_path
 from biact_drake.tasks.grasping import GraspPlan, ScriptedGraspOperator
+from biact_drake.tasks.pick_place import STAND_XY
 
 JUDGE_PERIOD = 0.01  # s: the judges read the true state on the 100 Hz grid
 
@@ -48,6 +50,7 @@ def run_scripted_demonstration(
     grasp_opening: str = "fitted",
     object_color: Sequence[float] | None = None,
     stand_offset: Sequence[float] | None = None,
+    nudge_mm: float = 0.0,
 ) -> Demonstration:
     """One scripted demonstration of ``task``, judged from the simulator's state.
 
@@ -56,6 +59,10 @@ def run_scripted_demonstration(
     ``cameras`` gives the station its two cameras, and ``object_color`` (R, G, B) paints the object
     that colour in their images (None: its own). ``stand_offset`` (m, world x, y) moves the stand,
     the object on it and the operator's approach (a task that :attr:`~biact_drake.tasks.Task.moves_stand`).
+    ``nudge_mm`` nudges the object with its stand during the approach, in the direction and at the
+    moment an evaluation's nudge of the same seed has (:func:`~biact_drake.tasks.disturbances.nudge_path`),
+    and the operator re-grasps it where it went (a task that :attr:`~biact_drake.tasks.Task.follows_nudge`;
+    a ``plan`` given beside it is followed as it is, blind to the nudge).
     ``add_systems(builder, station)``, if given, adds
     the caller's systems beside the station (the station is the builder's system "station"); what
     it returns is the demonstration's ``added``.
@@ -70,10 +77,24 @@ def run_scripted_demonstration(
         if plan is not None:
             raise ValueError("give the stand offset to the plan (make_plan's stand_offset), not beside a plan")
         options["stand_offset"] = tuple(float(v) for v in stand_offset)
+    path = None
+    if nudge_mm > 0:
+        spec.check_follows_nudge()
+        if plan is not None and plan.stand_xy is not None:
+            stand_xy = np.asarray(plan.stand_xy, dtype=float)
+        else:
+            stand_xy = STAND_XY + np.asarray(options.get("stand_offset", (0.0, 0.0)))
+        path, nudge_start, direction = nudge_path(nudge_mm / 1000.0, seed, stand_xy)
+        options["nudge"] = (nudge_start, NUDGE_SECONDS, direction * nudge_mm / 1000.0)
     plan = plan or spec.make_plan(object_name, seed, home, grasp_opening=grasp_opening, **options)
-    # The stand where the plan put it (only a task that moves its stand is asked to).
+    # The stand where the plan put it (only a task that moves its stand is asked to), on its sliding
+    # joint for a nudge.
     placed = {"stand_xy": plan.stand_xy} if spec.moves_stand and plan.stand_xy is not None else {}
+    if path is not None:
+        placed["movable_stand"] = True
     scene, scene_forces = spec.make_scene(object_name, plan.object_pose, **placed), spec.scene_forces
+    if path is not None:
+        scene_forces = combined_forces(scene_forces, lambda plant: NudgeForces(plant, path))
     operator = ScriptedGraspOperator(plan)
     builder = DiagramBuilder()
     station = builder.AddNamedSystem(

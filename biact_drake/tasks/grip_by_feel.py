@@ -73,12 +73,15 @@ def check_member(object_name: str) -> None:
 
 
 def make_grip_by_feel_plan(
-    object_name: str, seed: int, home, *, grasp_opening: str = "fitted", stand_offset=(0.0, 0.0)
+    object_name: str, seed: int, home, *, grasp_opening: str = "fitted", stand_offset=(0.0, 0.0), nudge=None
 ) -> GraspPlan:
     """The pick-and-place demonstration of ``seed`` (the same poses, timing and path as the
-    paper's task), closed gently until the hand feels a firm grip, on every core alike."""
+    paper's task, a nudge followed as there), closed gently until the hand feels a firm grip, on
+    every core alike."""
     check_member(object_name)
-    plan = make_pick_place_plan(object_name, seed, home, grasp_opening=grasp_opening, stand_offset=stand_offset)
+    plan = make_pick_place_plan(
+        object_name, seed, home, grasp_opening=grasp_opening, stand_offset=stand_offset, nudge=nudge
+    )
     rng = np.random.default_rng([seed, 7])  # apart from the pick-and-place plan's draws
     (grasp,) = plan.grasps
     grasp = dc.replace(grasp, grip_torque=float(rng.uniform(*GRIP_TORQUE)), close_rate=CLOSE_RATE)

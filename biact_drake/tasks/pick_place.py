@@ -13,6 +13,7 @@ carry the object's hardness in the force channel.
 from __future__ import annotations
 
 import dataclasses as dc
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -91,8 +92,23 @@ def add_object_on_stand(
     set_default_object_pose(plant, object_name, X_WO)
 
 
+# A nudged object (:func:`biact_drake.tasks.disturbances.nudge_path`): the operator sees it move
+# this long after the nudge starts, halts the arm where it is, and re-aims above the object where
+# it came to rest, arriving no sooner than NUDGE_REAIM_S after the halt nor NUDGE_SETTLE_S after the
+# nudge ended; the rest of the demonstration follows, later by as much.
+NUDGE_REACTION_S = 0.25
+NUDGE_REAIM_S = 0.6
+NUDGE_SETTLE_S = 0.1
+
+
 def make_pick_place_plan(
-    object_name: str, seed: int, home, *, grasp_opening: str = "fitted", stand_offset=(0.0, 0.0)
+    object_name: str,
+    seed: int,
+    home,
+    *,
+    grasp_opening: str = "fitted",
+    stand_offset=(0.0, 0.0),
+    nudge: tuple[float, float, Sequence[float]] | None = None,
 ) -> GraspPlan:
     """A demonstration with human-like variation: timing, path, grip and object pose.
 
@@ -100,6 +116,9 @@ def make_pick_place_plan(
     :data:`GRASP_OPENINGS`); the object's pose, timing and path for a seed are the same either way.
     ``stand_offset`` (m, world x and y) moves the stand and the object on it, and the operator's
     approach, grasp and lift with them; the seed's draws are the same at any offset.
+    ``nudge`` (start s, duration s, displacement m in world x, y): the object is nudged during the
+    approach, and the operator re-grasps it where it went (:data:`NUDGE_REACTION_S`); the plan's
+    ``object_pose`` stays where the object starts.
     """
     check_grasp_opening(grasp_opening)
     spec = OBJECTS[object_name]
@@ -139,12 +158,17 @@ def make_pick_place_plan(
     def pose(xy, z, gripper):
         return np.append(reachable_ik([xy[0], xy[1], z]), gripper)
 
+    def pick(xy):
+        return [
+            pose(xy, grasp_z + hover, gripper_open),  # above the object, open
+            pose(xy, grasp_z, gripper_open),  # at the grasp
+            pose(xy, grasp_z, gripper_open),  # closing (the grip itself is reactive)
+            pose(xy, grasp_z + lift, gripper_open),  # lifted
+        ]
+
     points = [
         home,
-        pose(object_xy, grasp_z + hover, gripper_open),  # above the object, open
-        pose(object_xy, grasp_z, gripper_open),  # at the grasp
-        pose(object_xy, grasp_z, gripper_open),  # closing (the grip itself is reactive)
-        pose(object_xy, grasp_z + lift, gripper_open),  # lifted
+        *pick(object_xy),
         pose(place_xy, release_z + lift, gripper_open),  # above the circle
         pose(place_xy, release_z, gripper_open),  # at the release height
         pose(place_xy, release_z, gripper_open),  # opening
@@ -153,17 +177,44 @@ def make_pick_place_plan(
         home,  # the gripper relaxed
     ]
     times = start + np.concatenate([[0.0], np.cumsum(phases)])
-    arm = WaypointPlan(times, points)
+    grasp_times = times
+    if nudge is None:
+        arm = WaypointPlan(times, points)
+    else:
+        nudge_start, nudge_seconds, displacement = nudge
+        moved_pick = pick(object_xy + np.asarray(displacement, dtype=float))
+        arm, delay = _follow_nudge(WaypointPlan(times, points), moved_pick, nudge_start, nudge_seconds)
+        grasp_times = times + delay
     grasp = Grasp(
-        close_start=float(times[2]),
-        close_end=float(times[3]),
-        open_start=float(times[6]),
+        close_start=float(grasp_times[2]),
+        close_end=float(grasp_times[3]),
+        open_start=float(grasp_times[6]),
         open_duration=float(phases[6]),
         gripper_open=float(gripper_open),
         close_rate=closing_rate_for(gripper_open, spec.diameter),
         grip_torque=float(rng.uniform(0.06, 0.08)),
     )
-    return GraspPlan(arm, (grasp,), float(times[-1]), object_name, object_pose, stand_xy)
+    return GraspPlan(arm, (grasp,), float(arm.duration), object_name, object_pose, stand_xy)
+
+
+def _follow_nudge(
+    plan: WaypointPlan, moved_pick: list[np.ndarray], nudge_start: float, nudge_seconds: float
+) -> tuple[WaypointPlan, float]:
+    """``plan`` (home, then the four pick waypoints, then the rest) re-aimed at a nudged object:
+    the arm halts where it is when the operator sees the nudge, goes above the object where it came
+    to rest, and from there follows the plan's phases with the pick at ``moved_pick``. Returns the
+    new plan and the delay of every waypoint after the halt."""
+    times, points = plan.times, list(plan.positions)
+    seen = nudge_start + NUDGE_REACTION_S
+    kept = int(np.searchsorted(times, seen))  # the waypoints already reached
+    if kept > 2:
+        raise ValueError(f"the nudge is seen at {seen:.2f} s, after the descent onto the object ended")
+    above = max(times[1], seen + NUDGE_REAIM_S, nudge_start + nudge_seconds + NUDGE_SETTLE_S)
+    delay = float(above - times[1])
+    halted, _ = plan.target(seen)
+    new_times = [*times[:kept], seen, *(times[1:] + delay)]
+    new_points = [*points[:kept], halted, *moved_pick, *points[5:]]
+    return WaypointPlan(new_times, new_points), delay
 
 
 # How the scripted operator opens the gripper before a grasp:

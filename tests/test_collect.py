@@ -254,80 +254,60 @@ def test_training_refuses_a_folder_that_mixes_tasks_or_image_sizes(collection, t
         describe_episodes(sorted(sizes.glob("*.hdf5")))
 
 
-def test_a_stand_spread_moves_each_demonstrations_stand_and_the_oracle_redoes_it_there(collection, tmp_path):
+def test_a_stand_spread_and_a_nudge_move_each_demonstration_and_the_oracle_redoes_it_so(collection, tmp_path):
     """``stand_spread``: each episode's stand (with the object on it and the operator's approach)
-    moved by an offset from the seed and index, within the disc; the demonstration still places
-    the object, the file records the offset, and the replay scene and the oracle put the stand
-    where it was (the oracle misses an object 4 cm off where it grasps: test_sweep)."""
+    moved by an offset from the seed and index, within the disc. ``nudge_mm``: each episode's
+    object nudged with its stand during the approach (up to the collection's distance, from the
+    seed and index), the operator re-grasping it where it went (blind to a 30 mm nudge, it grasps
+    air on all nine objects: docs/study/12). One episode with both: the demonstration still places
+    the object, the file records both, the replay scene puts the stand where it started and its
+    slide moved by the nudge, and the oracle, redoing the episode moved and nudged the same way,
+    places it too (it misses an object 4 cm off where it grasps: test_sweep)."""
     from biact_drake import evaluation as ev
     from biact_drake.data.collect import CollectionMismatchError, plan_collection
     from biact_drake.data.replay import scene_for_episode
     from biact_drake.station.builders import MakeBilateralStation
+    from biact_drake.tasks.disturbances import STAND_JOINT
     from biact_drake.tasks.pick_place import STAND_XY
 
     out, jobs, _ = collection
-    plan = plan_collection("pick_place", ["foam_ball"], 8, tmp_path, stand_spread=0.04)
+    plan = plan_collection("pick_place", ["foam_ball"], 8, tmp_path, stand_spread=0.04, nudge_mm=30)
     offsets = np.array([job.stand_offset for job in plan])
     assert len({tuple(o) for o in offsets}) == 8 and np.linalg.norm(offsets, axis=1).max() <= 0.04
-    assert [
-        job.stand_offset for job in plan_collection("pick_place", ["foam_ball"], 8, tmp_path, stand_spread=0.04)
-    ] == [job.stand_offset for job in plan]
-    assert all(job.stand_offset == (0.0, 0.0) for job in jobs)
+    nudges = [job.nudge_mm for job in plan]
+    assert len(set(nudges)) == 8 and 0 <= min(nudges) and max(nudges) <= 30
+    again = plan_collection("pick_place", ["foam_ball"], 8, tmp_path, stand_spread=0.04, nudge_mm=30)
+    assert [(job.stand_offset, job.nudge_mm) for job in again] == [(job.stand_offset, job.nudge_mm) for job in plan]
+    # Each draw is its own: the spread's offsets do not depend on whether a nudge is asked.
+    spread_only = plan_collection("pick_place", ["foam_ball"], 8, tmp_path, stand_spread=0.04)
+    assert [job.stand_offset for job in spread_only] == [job.stand_offset for job in plan]
+    assert all(job.stand_offset == (0.0, 0.0) and job.nudge_mm == 0 for job in jobs)
     with pytest.raises(CollectionMismatchError, match=r"stand_offset is \[0\.0, 0\.0\], this job's"):
         list(collect([dc.replace(plan[0], path=jobs[1].path, seed=jobs[1].seed)], StationConfig(), CAMERAS))
     with pytest.raises(ValueError, match="the drawer task's stand does not move"):
         plan_collection("drawer", ["foam_ball"], 1, tmp_path, stand_spread=0.01)
+    with pytest.raises(ValueError, match="the drawer task's operator does not follow a nudge"):
+        plan_collection("drawer", ["foam_ball"], 1, tmp_path, nudge_mm=10)
     with pytest.raises(ValueError, match=r"--stand-spread must be in \[0, 0.05\]"):
         plan_collection("pick_place", ["foam_ball"], 1, tmp_path, stand_spread=0.5)
+    with pytest.raises(ValueError, match=r"--nudge must be in \[0, 40\] mm"):
+        plan_collection("pick_place", ["foam_ball"], 1, tmp_path, nudge_mm=-1)
 
-    far = max(plan, key=lambda job: np.linalg.norm(job.stand_offset))  # 3-4 cm from the task's place
-    assert np.linalg.norm(far.stand_offset) > 0.025
+    # 3-4 cm from the task's place and nudged 20-30 mm.
+    far = max(plan, key=lambda job: min(np.linalg.norm(job.stand_offset) / 0.04, job.nudge_mm / 30))
+    assert np.linalg.norm(far.stand_offset) > 0.03 and far.nudge_mm > 20
     (summary,) = collect([far], StationConfig(), CameraConfig(height=48, width=64))
     assert all(summary.stages.values()), summary.stages
     episode = read_episode(far.path, images=False)
     assert list(episode.attrs["stand_offset"]) == list(far.stand_offset)
+    assert float(episode.attrs["nudge_mm"]) == far.nudge_mm
     station = MakeBilateralStation(StationConfig(), scene=scene_for_episode(episode.attrs))
     plant = station.GetSubsystemByName("plant")
     context = plant.CreateDefaultContext()
     stand = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("stand")).translation()
     np.testing.assert_allclose(stand[:2], STAND_XY + far.stand_offset, atol=1e-9)
-
-    setup = ev.EvalSetup(policy=f"replay:{tmp_path}", task="pick_place")
-    (result,) = ev.run_trials(setup, ev.plan_replay(tmp_path, "pick_place"))
-    assert result.total, result.stages
-
-
-def test_a_nudged_collection_re_grasps_each_object_where_it_went_and_the_oracle_redoes_it_nudged(tmp_path):
-    """``nudge_mm``: each episode's object is nudged with its stand during the approach (up to the
-    collection's distance, from the seed and index) and the operator re-grasps it where it went:
-    the demonstration still places it (an operator blind to a 30 mm nudge grasps air on all nine
-    objects: docs/study/12), the file records the nudge, and the oracle, redoing the episode, is
-    nudged the same way (it places too; not nudged, the replayed leader would grasp air)."""
-    from biact_drake import evaluation as ev
-    from biact_drake.data.collect import plan_collection
-    from biact_drake.data.replay import scene_for_episode
-    from biact_drake.station.builders import MakeBilateralStation
-    from biact_drake.tasks.disturbances import STAND_JOINT
-
-    plan = plan_collection("pick_place", ["foam_ball"], 8, tmp_path, nudge_mm=30)
-    nudges = [job.nudge_mm for job in plan]
-    assert len(set(nudges)) == 8 and 0 <= min(nudges) and max(nudges) <= 30
-    assert [job.nudge_mm for job in plan_collection("pick_place", ["foam_ball"], 8, tmp_path, nudge_mm=30)] == nudges
-    with pytest.raises(ValueError, match="the drawer task's operator does not follow a nudge"):
-        plan_collection("drawer", ["foam_ball"], 1, tmp_path, nudge_mm=10)
-    with pytest.raises(ValueError, match=r"--nudge must be in \[0, 40\] mm"):
-        plan_collection("pick_place", ["foam_ball"], 1, tmp_path, nudge_mm=-1)
-
-    far = max(plan, key=lambda job: job.nudge_mm)
-    assert far.nudge_mm > 20
-    (summary,) = collect([far], StationConfig(), CameraConfig(height=48, width=64))
-    assert all(summary.stages.values()), summary.stages
-    episode = read_episode(far.path, images=False)
-    assert float(episode.attrs["nudge_mm"]) == far.nudge_mm
-    # The replay's scene has the stand's slide, and the recorded stand moved by the nudge.
-    plant = MakeBilateralStation(StationConfig(), scene=scene_for_episode(episode.attrs)).GetSubsystemByName("plant")
-    start = plant.GetJointByName(STAND_JOINT).position_start()
-    moved = episode.plant_positions[-1, start : start + 2] - episode.plant_positions[0, start : start + 2]
+    slide = plant.GetJointByName(STAND_JOINT).position_start()
+    moved = episode.plant_positions[-1, slide : slide + 2] - episode.plant_positions[0, slide : slide + 2]
     assert np.linalg.norm(moved) == pytest.approx(far.nudge_mm / 1000, abs=1e-3)
 
     setup = ev.EvalSetup(policy=f"replay:{tmp_path}", task="pick_place")

@@ -15,6 +15,10 @@
 #
 # keeps that file's factors and baselines (reruns neither) and gathers
 # the rest after them.
+#
+# Another pair (a remedy's): BI_ACT=FILE.pt NO_FORCE=FILE.pt, the gathered file's NAME (default
+# breaking_shipped_pair.json) and NOTE, ONLY=name,name... to run some of the sweeps below, and
+# VARIANTS="bi_act" to run one variant (default "bi_act no_force").
 set -euo pipefail
 out=$(realpath -m "${1:?usage: $0 OUT_DIR}")
 biact=${BIACT_DRAKE:-biact-drake}
@@ -22,7 +26,10 @@ biact=${BIACT_DRAKE:-biact-drake}
 python=${PYTHON:-$(dirname "$(command -v "$biact")")/python}
 models=$(cd "$(dirname "$0")/../../.." && pwd)/models/policies
 objects=foam_ball,softball,canele,glue_jar,eye_cream_jar
-declare -A policies=([bi_act]=$models/pick_place_bi_act.pt [no_force]=$models/pick_place_no_force.pt)
+declare -A policies=([bi_act]=${BI_ACT:-$models/pick_place_bi_act.pt} [no_force]=${NO_FORCE:-$models/pick_place_no_force.pt})
+variants=${VARIANTS:-bi_act no_force}
+name_out=${NAME:-breaking_shipped_pair.json}
+note=${NOTE:-the shipped pair, ensembled, foam ball, softball, canelé, glue jar and eye-cream jar × 5 trials per value, evaluation seed set 2}
 declare -A labels=([bi_act]="Bi-ACT" [no_force]="w/o force")
 # NAME:FACTOR=VALUES, the values from the mildest out (the cheap, early-breaking ones first).
 sweeps=(
@@ -48,7 +55,7 @@ record = json.load(open(sys.argv[1]))
 sys.exit(not all(sys.argv[2] in [s["sweep"] for s in v["sweeps"]] for v in record["variants"].values()))
 ' "$keep" "$1"; }
 # The same trials unshifted first: each variant's baseline on this seed set.
-for variant in bi_act no_force; do
+for variant in $variants; do
     [ -n "$keep" ] && break
     echo "== $variant baseline"
     mkdir -p "$out/$variant"
@@ -60,11 +67,14 @@ done_sweeps=()
 for entry in "${sweeps[@]}"; do
     name=${entry%%:*}
     vary=${entry#*:}
+    if [ -n "${ONLY:-}" ] && [[ ",$ONLY," != *",$name,"* ]]; then
+        continue
+    fi
     if kept "$name"; then
         echo "== $name: kept from $keep"
         continue
     fi
-    for variant in bi_act no_force; do
+    for variant in $variants; do
         echo "== $variant $name ($vary)"
         mkdir -p "$out/$variant"
         "$biact" sweep --policy "${policies[$variant]}" --task pick_place --objects "$objects" --trials 5 \
@@ -74,14 +84,12 @@ for entry in "${sweeps[@]}"; do
     done
     done_sweeps+=("$name")
     args=()
-    for variant in bi_act no_force; do
+    for variant in $variants; do
         [ -n "$keep" ] || args+=(--baseline "${labels[$variant]}=$out/$variant/baseline/results.json")
     done
-    for variant in bi_act no_force; do
+    for variant in $variants; do
         dirs=$(printf '%s,' "${done_sweeps[@]/#/$out/$variant/}")
         args+=("${labels[$variant]}=${dirs%,}")
     done
-    "$python" -m biact_drake.evaluation.study --breaking "$out/breaking_shipped_pair.json" \
-        "the shipped pair, ensembled, foam ball, softball, canelé, glue jar and eye-cream jar × 5 trials per value, evaluation seed set 2" \
-        ${keep:+--keep "$keep"} "${args[@]}"
+    "$python" -m biact_drake.evaluation.study --breaking "$out/$name_out" "$note" ${keep:+--keep "$keep"} "${args[@]}"
 done

@@ -100,3 +100,15 @@ def test_the_papers_total_beside_a_subset_is_its_mean_over_those_objects():
     nine = [f"{sum(p[k] for p in PAPER_TOTAL.values()) / 9:.1f}" for k in (0, 1)]
     assert nine == ["91.1", "77.8"]  # the paper's own totals
     assert f"| **all** | 100 | {nine[0]} | {nine[1]} |" in paper_table([record(PAPER_TOTAL)])
+
+
+def test_the_study_command_takes_no_flag_for_a_document(tmp_path, capsys):
+    """``--help`` prints the usage; an unknown flag is refused, not opened as a file to rewrite."""
+    from biact_drake.evaluation.study import main
+
+    assert main(["--help"]) == 0 and "regenerates the docs' tables" in capsys.readouterr().out
+    doc = tmp_path / "doc.md"
+    doc.write_text("no tables\n")
+    assert main([str(doc), "--plot"]) == 2 and "--plot-shifts" in capsys.readouterr().err
+    assert main([]) == 2
+    assert doc.read_text() == "no tables\n"

@@ -356,8 +356,9 @@ def main(args: Sequence[str]) -> int:
         return 0
     flags = [arg for arg in args if arg.startswith("-")]
     if flags or not args:  # --help, or a flag of none of the above: not a document to rewrite
-        print(main.__doc__, file=sys.stdout if flags in (["-h"], ["--help"]) else sys.stderr)
-        return 0 if flags in (["-h"], ["--help"]) else 2
+        asked = flags in (["-h"], ["--help"])
+        print(main.__doc__, file=sys.stdout if asked else sys.stderr)
+        return 0 if asked else 2
     for path in map(Path, args):
         path.write_text(render_tables(path.read_text(), path.parent))
         print(f"regenerated the tables of {path}")

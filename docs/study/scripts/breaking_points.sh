@@ -16,8 +16,9 @@
 # keeps that file's factors and baselines (reruns neither) and gathers
 # the rest after them.
 #
-# Another pair (a remedy's): BI_ACT=FILE.pt NO_FORCE=FILE.pt, the gathered file's NAME (default
-# breaking_shipped_pair.json) and NOTE, ONLY=name,name... to run some of the sweeps below, and
+# Another pair (a remedy's): BI_ACT=FILE.pt NO_FORCE=FILE.pt, the variants' labels in the files
+# (BI_ACT_LABEL, default "Bi-ACT"; NO_FORCE_LABEL, default "w/o force"), the gathered file's NAME
+# (default breaking_shipped_pair.json) and NOTE, ONLY=name,name... to run some of the sweeps below, and
 # VARIANTS="bi_act" to run one variant (default "bi_act no_force").
 set -euo pipefail
 out=$(realpath -m "${1:?usage: $0 OUT_DIR}")
@@ -30,7 +31,7 @@ declare -A policies=([bi_act]=${BI_ACT:-$models/pick_place_bi_act.pt} [no_force]
 variants=${VARIANTS:-bi_act no_force}
 name_out=${NAME:-breaking_shipped_pair.json}
 note=${NOTE:-the shipped pair, ensembled, foam ball, softball, canelé, glue jar and eye-cream jar × 5 trials per value, evaluation seed set 2}
-declare -A labels=([bi_act]="Bi-ACT" [no_force]="w/o force")
+declare -A labels=([bi_act]=${BI_ACT_LABEL:-Bi-ACT} [no_force]=${NO_FORCE_LABEL:-w/o force})
 # NAME:FACTOR=VALUES, the values from the mildest out (the cheap, early-breaking ones first).
 sweeps=(
     object_x:object_x=0.005,0.01,0.02,0.04

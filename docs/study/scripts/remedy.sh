@@ -35,7 +35,8 @@ for variant in $variants; do
 done
 
 echo "== breaking points"
-BI_ACT=${policies[bi_act]:-} NO_FORCE=${policies[no_force]:-} VARIANTS=$variants ONLY=object_x,object_y,nudge NAME=breaking_remedy.json \
+BI_ACT=${policies[bi_act]:-} NO_FORCE=${policies[no_force]:-} BI_ACT_LABEL="Bi-ACT, remedy" \
+    NO_FORCE_LABEL="w/o force, remedy" VARIANTS=$variants ONLY=object_x,object_y,nudge NAME=breaking_remedy.json \
     NOTE="the remedy's pair (stand spread 4 cm, nudges to 30 mm), ensembled, foam ball, softball, canelé, glue jar and eye-cream jar × 5 trials per value, evaluation seed set 2" \
     BIACT_DRAKE=$biact bash "$here/breaking_points.sh" "$out/breaking"
 

@@ -112,3 +112,14 @@ def test_the_study_command_takes_no_flag_for_a_document(tmp_path, capsys):
     assert main([str(doc), "--plot"]) == 2 and "--plot-shifts" in capsys.readouterr().err
     assert main([]) == 2
     assert doc.read_text() == "no tables\n"
+
+
+def test_the_grips_command_refuses_a_touch_rate_it_cannot_run(tmp_path, capsys):
+    """``--grips OUT FIRST N TOUCH_RATE``: a rate that is not a number, or not below the
+    demonstrator's closing rate, is refused before any demonstration runs and nothing is written."""
+    from biact_drake.evaluation.study import main
+
+    out = tmp_path / "grips.json"
+    assert main(["--grips", str(out), "1000", "1", "fast"]) == 2 and "usage" in capsys.readouterr().err
+    assert main(["--grips", str(out), "1000", "1", "0.9"]) == 2 and "touch rate" in capsys.readouterr().err
+    assert not out.exists()

@@ -158,3 +158,93 @@ def test_the_grip_probe_compares_the_plans_with_and_without_the_felt_torque(
     assert ball["max_tau_effect_rad"] > 0  # a Bi-ACT policy reads τ̂
     table = grip_probe_table(json.loads(path.read_text()))
     assert f"| {jobs[0].object_name} | {ball['demonstrator_hold_rad']:.2f} |" in table
+
+
+def _gripper_commands(plan, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """The scripted operator's gripper command every 10 ms for ``seconds``, feeling nothing."""
+    from pydrake.systems.analysis import Simulator
+
+    from biact_drake.core.config import NUM_JOINTS
+    from biact_drake.tasks.grasping import ScriptedGraspOperator
+
+    operator = ScriptedGraspOperator(plan)
+    simulator = Simulator(operator)
+    context = simulator.get_mutable_context()
+    operator.hand_torque_input.FixValue(context, np.zeros(NUM_JOINTS))
+    times, commands = [], []
+    for t in np.arange(0.0, seconds, 0.01):
+        simulator.AdvanceTo(t)
+        times.append(t)
+        commands.append(operator.GetOutputPort("hand_target").Eval(context)[NUM_JOINTS - 1])
+    return np.array(times), np.array(commands)
+
+
+def test_a_gentle_touch_slows_the_closing_over_the_balls_surface_only():
+    """With a touch rate the demonstrator closes at it from just outside the ball's surface to
+    just inside, then speeds up again; above the span, the closing is the plan's without a touch."""
+    from biact_drake.tasks.grasping import TOUCH_RAMP
+    from biact_drake.tasks.kinematics import gripper_angle_for_gap
+
+    plain = grip_by_feel.make_grip_by_feel_plan("ball_soft", 3, HOME, grasp_opening="full")
+    gentle = grip_by_feel.make_grip_by_feel_plan("ball_soft", 3, HOME, grasp_opening="full", touch_rate=0.1)
+    (grasp,) = gentle.grasps
+    outside, inside = grip_by_feel.TOUCH_GAPS
+    assert grasp.touch_from == pytest.approx(gripper_angle_for_gap(grip_by_feel.DIAMETER + outside))
+    assert grasp.touch_to == pytest.approx(gripper_angle_for_gap(grip_by_feel.DIAMETER - inside))
+    # Everything but the touch is the plain plan's: the same seed's poses, timing and grip.
+    assert dc.replace(grasp, touch_rate=0.0, touch_from=0.0, touch_to=0.0) == plain.grasps[0]
+    end = grasp.close_end + 5.0
+    times, commands = _gripper_commands(gentle, end)
+    _, plain_commands = _gripper_commands(plain, end)
+    rate = -np.gradient(commands, times)
+    closing = times > grasp.close_start + 0.5  # past the ease-in
+    above = closing & (commands > grasp.touch_from + 0.02)
+    within = closing & (commands < grasp.touch_from - 0.01) & (commands > grasp.touch_to + 0.01)
+    beyond = closing & (commands < grasp.touch_to - TOUCH_RAMP - 0.02) & (commands > 0.05)
+    assert above.any() and within.any() and beyond.any()
+    np.testing.assert_allclose(rate[above], grip_by_feel.CLOSE_RATE, rtol=0.02)
+    np.testing.assert_allclose(rate[within], 0.1, rtol=0.02)
+    np.testing.assert_allclose(rate[beyond], grip_by_feel.CLOSE_RATE, rtol=0.02)
+    np.testing.assert_allclose(
+        commands[times < grasp.close_start + 1.0], plain_commands[times < grasp.close_start + 1.0]
+    )
+    # Nothing felt, it waits longer for a grip than the plain operator: the touch's own time.
+    assert grasp.touch_seconds == pytest.approx((grasp.touch_from - grasp.touch_to + TOUCH_RAMP) / 0.1)
+
+
+def test_a_touch_rate_is_the_grip_by_feel_demonstrators_and_slower_than_its_closing(tmp_path):
+    from biact_drake.data.collect import job_attributes, plan_collection
+    from biact_drake.data.config import RecorderConfig
+    from biact_drake.data.episodes import ATTRIBUTE_DEFAULTS
+    from biact_drake.evaluation.reproduce import ReproducePlan, plan_stages
+
+    with pytest.raises(ValueError, match="no gentle touch"):
+        plan_collection("pick_place", ["softball"], 1, tmp_path, touch_rate=0.1)
+    for bad in (-0.1, grip_by_feel.CLOSE_RATE, float("nan")):
+        with pytest.raises(ValueError, match="touch rate must be in"):
+            plan_collection("grip_by_feel", ["ball_rigid"], 1, tmp_path, touch_rate=bad)
+    with pytest.raises(UserError, match="touch rate must be in"):
+        ReproducePlan(out=tmp_path, tasks=("grip_by_feel",), touch_rate=1.0)
+    (job,) = plan_collection("grip_by_feel", ["ball_rigid"], 1, tmp_path, touch_rate=0.1)
+    assert job.touch_rate == 0.1
+    # A kept file must have been recorded with it (old files read as recorded without a touch).
+    attributes = job_attributes(job, StationConfig(), CameraConfig(), RecorderConfig())
+    assert attributes["touch_rate"] == 0.1 and ATTRIBUTE_DEFAULTS["touch_rate"] == 0.0
+    # reproduce collects with it, grip_by_feel only.
+    plan = ReproducePlan(out=tmp_path, tasks=("grip_by_feel", "pick_place"), episodes=1, touch_rate=0.1)
+    commands = {stage.name: stage.command for stage in plan_stages(plan) if stage.kind == "collect"}
+    grip = commands["collect grip_by_feel"]
+    assert grip[grip.index("--touch-rate") + 1] == "0.1"
+    assert "--touch-rate" not in commands["collect pick_place"]
+
+
+@pytest.mark.slow
+def test_the_gently_touching_demonstrator_grips_the_softest_ball_and_records_its_touch():
+    """The very soft ball is the one the touch slows most: the grip is felt past the touch's
+    speed-up, and a felt speed-up would have stopped the closing short of holding it."""
+    demo = run_demonstration(
+        "grip_by_feel", "ball_very_soft", 3, record=True, cameras=CameraConfig(height=32, width=48), touch_rate=0.1
+    )
+    assert all(demo.stages.values()), demo.stages
+    assert 3.0 < _peak_squeeze(demo) < grip_by_feel.CRUSH_FORCE
+    assert demo.episode.attrs["touch_rate"] == 0.1

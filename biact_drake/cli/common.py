@@ -288,6 +288,17 @@ def add_nudge(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_touch_rate(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--touch-rate",
+        type=float,
+        default=0.0,
+        metavar="RAD_S",
+        help="grip_by_feel: the demonstrator closes the gripper this slowly from just outside the ball's "
+        "surface to just inside, touching before it squeezes (default 0: no gentle touch)",
+    )
+
+
 # Numeric flags checked before any command runs: one line naming the flag, never a traceback.
 POSITIVE_FLAGS = (
     "duration",

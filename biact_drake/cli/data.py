@@ -12,6 +12,7 @@ from biact_drake.cli.common import (
     add_nudge,
     add_object_colors,
     add_stand_spread,
+    add_touch_rate,
     cameras_of_size,
     parse_image_size,
     print_json,
@@ -45,6 +46,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
             args.object_colors,
             args.stand_spread,
             args.nudge,
+            args.touch_rate,
         )
     except ValueError as error:
         print(f"biact-drake collect: {error}", file=sys.stderr)
@@ -120,6 +122,7 @@ def add_parsers(subparsers) -> None:
     add_object_colors(collect)
     add_stand_spread(collect)
     add_nudge(collect)
+    add_touch_rate(collect)
     collect.add_argument("--config", type=Path, default=None, help="station config YAML (default: built-in)")
     collect.add_argument("--json", action="store_true")
     collect.set_defaults(func=cmd_collect)

@@ -17,6 +17,7 @@ from biact_drake.cli.common import (
     add_stand_spread,
     add_stop_after,
     add_threads,
+    add_touch_rate,
     csv_list,
     execution_config,
     format_vector,
@@ -254,6 +255,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         object_colors=args.object_colors,
         stand_spread=args.stand_spread,
         nudge_mm=args.nudge,
+        touch_rate=args.touch_rate,
         trials=trials,
         objects=objects,
         steps=args.steps,
@@ -403,6 +405,7 @@ def add_parsers(subparsers) -> None:
     add_object_colors(repro)
     add_stand_spread(repro)
     add_nudge(repro)
+    add_touch_rate(repro)
     repro.add_argument(
         "--trials", type=int, default=10, help="pick-and-place (and grip_by_feel) trials per object (default: 10)"
     )

@@ -49,6 +49,7 @@ from biact_drake.data.episodes import (
 from biact_drake.station.config import CameraConfig, StationConfig
 from biact_drake.tasks import get_task
 from biact_drake.tasks.drawer import STAGES as DRAWER_STAGES
+from biact_drake.tasks.grip_by_feel import check_touch_rate
 from biact_drake.tasks.objects import check_objects
 from biact_drake.tasks.pick_place import STAGES, check_grasp_opening
 
@@ -72,6 +73,7 @@ class EpisodeJob:
     object_color: tuple[float, float, float] | None = None  # painted in the images; None: the object's own
     stand_offset: tuple[float, float] = (0.0, 0.0)  # m, world x and y: where the stand is moved
     nudge_mm: float = 0.0  # the object nudged this far during the approach, the operator following it
+    touch_rate: float = 0.0  # rad/s: the demonstrator touches the object this gently first (0: no touch)
 
 
 @dc.dataclass
@@ -101,6 +103,7 @@ def plan_collection(
     object_colors: str = "own",
     stand_spread: float = 0.0,
     nudge_mm: float = 0.0,
+    touch_rate: float = 0.0,
 ) -> list[EpisodeJob]:
     spec = get_task(task)
     check_objects(objects)
@@ -115,6 +118,9 @@ def plan_collection(
     check_nudge(nudge_mm)
     if nudge_mm:
         spec.check_follows_nudge("--nudge")
+    if touch_rate:
+        spec.check_takes_touch("--touch-rate")
+        check_touch_rate(touch_rate)
     jobs = []
     for i in range(episodes):
         name = objects[i % len(objects)]
@@ -122,7 +128,9 @@ def plan_collection(
         color = random_object_color(seed, i) if object_colors == "random" else None
         offset = random_stand_offset(seed, i, stand_spread) if stand_spread else (0.0, 0.0)
         nudge = random_nudge(seed, i, nudge_mm) if nudge_mm else 0.0
-        jobs.append(EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening, color, offset, nudge))
+        jobs.append(
+            EpisodeJob(i, task, name, seed * 100000 + i, path, grasp_opening, color, offset, nudge, float(touch_rate))
+        )
     return jobs
 
 
@@ -173,6 +181,7 @@ def job_attributes(job: EpisodeJob, config: StationConfig, cameras: CameraConfig
         "object_color": OWN_COLOR if job.object_color is None else list(job.object_color),
         "stand_offset": list(job.stand_offset),
         "nudge_mm": float(job.nudge_mm),
+        "touch_rate": float(job.touch_rate),
         "record_rate_hz": recorder.record_rate_hz,
         "force_filter_cutoff_hz": recorder.force_filter_cutoff_hz,
         "station_config": yaml_dump_typed(config),
@@ -235,6 +244,7 @@ def _record(args: tuple[EpisodeJob, StationConfig, CameraConfig, RecorderConfig]
         object_color=job.object_color,
         stand_offset=job.stand_offset,
         nudge_mm=job.nudge_mm,
+        touch_rate=job.touch_rate,
     )
     write_episode(job.path, demo.episode)
     return EpisodeSummary(

@@ -36,14 +36,15 @@ def run_demonstration(
     object_color: Sequence[float] | None = None,
     stand_offset: Sequence[float] | None = None,
     nudge_mm: float = 0.0,
+    touch_rate: float = 0.0,
 ) -> RecordedDemonstration:
     """One scripted demonstration of ``task``, judged from the simulator's state (see
     :func:`~biact_drake.tasks.demonstration.run_scripted_demonstration` for the arguments).
 
     With ``record``, the demonstration is also recorded with both cameras (``cameras``, the
     paper's 360×640 by default) and returned as ``.episode``, whose attributes carry the task,
-    object, seed, duration, the grasp opening, the object's colour, the stand's offset, the nudge
-    and ``success_<stage>`` of each stage.
+    object, seed, duration, the grasp opening, the object's colour, the stand's offset, the nudge,
+    the demonstrator's touch rate and ``success_<stage>`` of each stage.
     """
     config = config or StationConfig()
     if record and cameras is None:
@@ -65,6 +66,7 @@ def run_demonstration(
         object_color=object_color,
         stand_offset=stand_offset,
         nudge_mm=nudge_mm,
+        touch_rate=touch_rate,
     )
     episode = None
     if record:
@@ -74,6 +76,7 @@ def run_demonstration(
         offset = ATTRIBUTE_DEFAULTS["stand_offset"] if stand_offset is None else stand_offset
         attrs["stand_offset"] = [float(v) for v in offset]
         attrs["nudge_mm"] = float(nudge_mm)
+        attrs["touch_rate"] = float(touch_rate)
         attrs.update({f"success_{stage}": ok for stage, ok in demo.stages.items()})
         episode = demo.added.episode(attrs)
     return RecordedDemonstration(**{f.name: getattr(demo, f.name) for f in dc.fields(demo)}, episode=episode)

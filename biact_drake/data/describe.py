@@ -55,6 +55,7 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
                     "object_color": optional["object_color"],
                     "stand_offset": optional["stand_offset"],
                     "nudge_mm": optional["nudge_mm"],
+                    "touch_rate": optional["touch_rate"],
                 }
             )
         if reference is None:

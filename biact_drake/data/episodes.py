@@ -61,6 +61,8 @@ ATTRIBUTE_DEFAULTS = {
     # A recorded trial's scene perturbations: a nudge's sliding stand and the distractors.
     "nudge_mm": 0.0,
     "distractors": 0,
+    # rad/s: a demonstrator's gentle touch (grip_by_feel's ``collect --touch-rate``; 0: none).
+    "touch_rate": 0.0,
 }
 # Config attributes compared as configs: attribute -> (schema, fields not compared). Meshcat's
 # view changes nothing recorded.

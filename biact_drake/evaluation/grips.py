@@ -13,11 +13,14 @@ from pathlib import Path
 import numpy as np
 
 
-def measure_grips(seeds: Sequence[int], squeezes: Sequence[float] | None = None, config=None) -> dict:
+def measure_grips(
+    seeds: Sequence[int], squeezes: Sequence[float] | None = None, config=None, touch_rate: float = 0.0
+) -> dict:
     """grip_by_feel's demonstrator, gripping by feel, and the fixed-angle baseline at each of
     ``squeezes`` (m past the surface; default BASELINE_SQUEEZES), on every member, one scripted
     demonstration per seed: per grip and member the success of each stage and the pads' peak
-    squeeze (N, held CRUSH_HOLD s: ``peak_squeeze``). A summary record for the docs."""
+    squeeze (N, held CRUSH_HOLD s: ``peak_squeeze``). A summary record for the docs. With a
+    ``touch_rate`` (rad/s), only the demonstrator that touches that gently first."""
     from biact_drake.station.config import StationConfig
     from biact_drake.tasks.demonstration import run_scripted_demonstration
     from biact_drake.tasks.grip_by_feel import (
@@ -33,13 +36,15 @@ def measure_grips(seeds: Sequence[int], squeezes: Sequence[float] | None = None,
     squeezes = BASELINE_SQUEEZES if squeezes is None else squeezes
     home = np.asarray(config.initial_positions, dtype=float)
     grips = {"by feel": None, **{f"one angle, {1000 * s:g} mm": s for s in squeezes}}
+    if touch_rate:
+        grips = {f"by feel, touching at {touch_rate:g} rad/s": None}
     rows = []
     for grip, squeeze in grips.items():
         for name in MEMBERS:
             runs = []
             for seed in seeds:
                 plan = None if squeeze is None else make_fixed_angle_plan(name, seed, home, squeeze)
-                demo = run_scripted_demonstration("grip_by_feel", name, seed, config, plan=plan)
+                demo = run_scripted_demonstration("grip_by_feel", name, seed, config, plan=plan, touch_rate=touch_rate)
                 runs.append((demo.stages, peak_squeeze(demo.times, demo.signals["follower_contact_torque"][:, -1])))
             rows.append(
                 {
@@ -51,16 +56,19 @@ def measure_grips(seeds: Sequence[int], squeezes: Sequence[float] | None = None,
                     "peak_squeeze_n": [float(min(p for _, p in runs)), float(max(p for _, p in runs))],
                 }
             )
-    return {"task": "grip_by_feel", "seeds": list(seeds), "crush_force_n": CRUSH_FORCE, "rows": rows}
+    record = {"task": "grip_by_feel", "seeds": list(seeds), "crush_force_n": CRUSH_FORCE, "rows": rows}
+    return {**record, "touch_rate": float(touch_rate)} if touch_rate else record
 
 
-def write_grips(path: str | Path, seeds: Sequence[int]) -> Path:
-    """Measures grip_by_feel's grips (the demonstrator and the fixed-angle baseline) on ``seeds``
-    and writes their summary file (with the code's revision)."""
+def write_grips(path: str | Path, seeds: Sequence[int], touch_rate: float = 0.0) -> Path:
+    """Measures grip_by_feel's grips (the demonstrator and the fixed-angle baseline, or with a
+    ``touch_rate`` the gently touching demonstrator) on ``seeds`` and writes their summary file
+    (with the code's revision)."""
     from biact_drake.policy.checkpoint import git_revision
 
-    record = {**measure_grips(seeds), "git_revision": git_revision()}
+    record = {**measure_grips(seeds, touch_rate=touch_rate), "git_revision": git_revision()}
     record["command"] = f"python -m biact_drake.evaluation.study --grips {path} {seeds[0]} {len(seeds)}"
+    record["command"] += f" {touch_rate:g}" if touch_rate else ""
     path = Path(path)
     path.write_text(json.dumps(record, indent=1) + "\n")
     return path

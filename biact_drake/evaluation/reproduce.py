@@ -62,6 +62,7 @@ class ReproducePlan:
     object_colors: str = "own"  # the objects' colour in the demonstrations' images (collect.OBJECT_COLORINGS)
     stand_spread: float = 0.0  # m: the demonstrations' stands moved within a disc of this radius
     nudge_mm: float = 0.0  # the demonstrations' objects nudged up to this far, the operator following
+    touch_rate: float = 0.0  # rad/s: grip_by_feel's demonstrator touches gently first (0: no touch)
     trials: dict[str, int] = dc.field(default_factory=lambda: {"pick_place": 10, "drawer": 5})
     objects: dict[str, list[str]] | None = None  # task -> evaluated objects (default: nine / the drawer's)
     steps: int | None = None  # override the config's training steps
@@ -81,10 +82,11 @@ class ReproducePlan:
             raise UserError(f"--checkpoint must be best or last, got {self.checkpoint!r}")
         if self.episodes < 1 or self.workers < 1 or any(n < 1 for n in self.trials.values()):
             raise UserError("episodes, workers and trials must be >= 1")
-        from biact_drake.data.collect import check_nudge, check_stand_spread
+        from biact_drake.data.collect import check_nudge, check_stand_spread, check_touch_rate
 
         check_stand_spread(self.stand_spread, UserError)
         check_nudge(self.nudge_mm, UserError)
+        check_touch_rate(self.touch_rate, UserError)
 
     def runs(self, task: str) -> list[tuple[str, int]]:
         """(variant, seed) of every training run of ``task``."""
@@ -199,6 +201,7 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
         # The spread moves only a stand that moves (the drawer's demonstrations stay as they are).
         spread = plan.stand_spread if spec.moves_stand else 0.0
         nudge = plan.nudge_mm if spec.follows_nudge else 0.0
+        touch = plan.touch_rate if spec.takes_touch else 0.0
         jobs = plan_collection(
             task,
             list(spec.default_objects),
@@ -208,6 +211,7 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
             object_colors=plan.object_colors,
             stand_spread=spread,
             nudge_mm=nudge,
+            touch_rate=touch,
         )
 
         def collected(jobs=jobs):
@@ -218,6 +222,7 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
         command += ["--workers", str(plan.workers), "--camera-size", size]
         command += ["--grasp-opening", plan.grasp_opening, "--object-colors", plan.object_colors]
         command += ["--stand-spread", f"{spread:g}", "--nudge", f"{nudge:g}", "--json"]
+        command += ["--touch-rate", f"{touch:g}"] if touch else []
         stages.append(Stage("collect", f"collect {task}", command, collected, logs / f"collect_{task}.log"))
     for task in plan.tasks:
         for variant, seed in plan.runs(task):
@@ -451,13 +456,15 @@ def _describe_demonstrations(data: Path) -> str | None:
     painted = sum(episode["object_color"] != OWN_COLOR for episode in described["episodes"])
     spread = max(float(np.hypot(*episode["stand_offset"])) for episode in described["episodes"])
     nudge = max(float(episode["nudge_mm"]) for episode in described["episodes"])
+    touch = sorted({float(episode["touch_rate"]) for episode in described["episodes"]} - {0.0})
     count = len(described["episodes"])
     return (
         f"Demonstrations: {count} episode{'s' if count != 1 else ''} in {data} ({', '.join(described['objects'])}), "
         f"grasp opening {' and '.join(openings)}"
         + (f", {painted} with the object painted a random colour" if painted else "")
         + (f", the stand moved up to {1000 * spread:.0f} mm" if spread else "")
-        + (f", the object nudged up to {nudge:.0f} mm." if nudge else ".")
+        + (f", the object nudged up to {nudge:.0f} mm" if nudge else "")
+        + (f", a gentle touch at {' and '.join(f'{t:g}' for t in touch)} rad/s." if touch else ".")
     )
 
 

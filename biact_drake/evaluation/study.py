@@ -25,6 +25,7 @@ feel and by one angle, measured by :mod:`biact_drake.evaluation.grips`).
 from __future__ import annotations
 
 import json
+import math
 import re
 import shlex
 import sys
@@ -295,19 +296,40 @@ def plot_shifts(record: dict, path: str | Path) -> Path:
     return path
 
 
+def _number(text: str) -> float | None:
+    """``text`` as a finite number, or None."""
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
 def main(args: Sequence[str]) -> int:
     """``python -m biact_drake.evaluation.study DOC.md ...`` regenerates the docs' tables;
     ``... --plot-shifts SHIFTS.json PNG`` draws a shifts (or breaking-points) file; ``... --grips
-    OUT.json FIRST N`` measures grip_by_feel's grips on N seeds from FIRST; ``... --grip-probe OUT.json
+    OUT.json FIRST N [TOUCH_RATE]`` measures grip_by_feel's grips on N seeds from FIRST (with a touch
+    rate, the gently touching demonstrator's only); ``... --grip-probe OUT.json
     NOTE POLICY EPISODE...`` probes whether a policy's τ̂ moves its grip; ``... --breaking OUT.json
     NOTE [--keep EARLIER.json] [--baseline LABEL=RESULTS.json ...] LABEL=DIR,DIR... LABEL=DIR,DIR...``
     gathers each variant's breaking-point sweeps into one file (after an earlier file's, if kept)."""
     if args[:1] == ["--grips"]:
-        if len(args) != 4 or not (args[2].isdigit() and args[3].isdigit()):
-            print("usage: python -m biact_drake.evaluation.study --grips OUT.json FIRST_SEED COUNT", file=sys.stderr)
+        touch = _number(args[4]) if len(args) == 5 else 0.0
+        if len(args) not in (4, 5) or not (args[2].isdigit() and args[3].isdigit()) or touch is None:
+            print(
+                "usage: python -m biact_drake.evaluation.study --grips OUT.json FIRST_SEED COUNT [TOUCH_RATE]",
+                file=sys.stderr,
+            )
+            return 2
+        from biact_drake.tasks.grip_by_feel import check_touch_rate
+
+        try:
+            check_touch_rate(touch)
+        except ValueError as error:
+            print(f"--grips: {error}", file=sys.stderr)
             return 2
         first, count = int(args[2]), int(args[3])
-        print(f"wrote {write_grips(args[1], list(range(first, first + count)))}")
+        print(f"wrote {write_grips(args[1], list(range(first, first + count)), touch)}")
         return 0
     if args[:1] == ["--grip-probe"]:
         if len(args) < 5:

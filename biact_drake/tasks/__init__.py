@@ -56,6 +56,9 @@ class Task:
     # Whether make_plan takes a ``nudge`` (the object nudged during the approach, the operator
     # re-grasping it where it went): collections of nudged demonstrations (``collect --nudge``).
     follows_nudge: bool = False
+    # Whether make_plan takes a ``touch_rate``: a demonstrator that touches the object gently
+    # before it squeezes (``collect --touch-rate``; grip_by_feel's).
+    takes_touch: bool = False
 
     def check_stand_moves(self, what: str = "a stand offset") -> None:
         """A ValueError unless this task's stand moves (``moves_stand``): for ``what`` asks it to."""
@@ -66,6 +69,11 @@ class Task:
         """A ValueError unless this task's operator follows a nudge (``follows_nudge``)."""
         if not self.follows_nudge:
             raise ValueError(f"the {self.name} task's operator does not follow a nudge: it takes no {what}")
+
+    def check_takes_touch(self, what: str = "a touch rate") -> None:
+        """A ValueError unless this task's demonstrator can touch gently (``takes_touch``)."""
+        if not self.takes_touch:
+            raise ValueError(f"the {self.name} task's demonstrator has no gentle touch: it takes no {what}")
 
     def objects_to_evaluate(self, text: str | None = None) -> list[str]:
         """The objects of ``--objects``: ``all`` (the task's all, by default the paper's nine),
@@ -156,6 +164,7 @@ TASKS: dict[str, Task] = {
         judges_grip=True,
         moves_stand=True,
         follows_nudge=True,
+        takes_touch=True,
     ),
 }
 

@@ -51,6 +51,7 @@ def run_scripted_demonstration(
     object_color: Sequence[float] | None = None,
     stand_offset: Sequence[float] | None = None,
     nudge_mm: float = 0.0,
+    touch_rate: float = 0.0,
 ) -> Demonstration:
     """One scripted demonstration of ``task``, judged from the simulator's state.
 
@@ -63,6 +64,8 @@ def run_scripted_demonstration(
     moment an evaluation's nudge of the same seed has (:func:`~biact_drake.tasks.disturbances.nudge_path`),
     and the operator re-grasps it where it went (a task that :attr:`~biact_drake.tasks.Task.follows_nudge`;
     a ``plan`` given beside it is followed as it is, blind to the nudge).
+    ``touch_rate`` (rad/s) has the demonstrator touch the object gently before it squeezes (a task
+    that :attr:`~biact_drake.tasks.Task.takes_touch`; 0: none).
     ``add_systems(builder, station)``, if given, adds
     the caller's systems beside the station (the station is the builder's system "station"); what
     it returns is the demonstration's ``added``.
@@ -77,6 +80,11 @@ def run_scripted_demonstration(
         if plan is not None:
             raise ValueError("give the stand offset to the plan (make_plan's stand_offset), not beside a plan")
         options["stand_offset"] = tuple(float(v) for v in stand_offset)
+    if touch_rate > 0:
+        spec.check_takes_touch()
+        if plan is not None:
+            raise ValueError("give the touch rate to the plan (make_plan's touch_rate), not beside a plan")
+        options["touch_rate"] = float(touch_rate)
     path = None
     if nudge_mm > 0:
         spec.check_follows_nudge()

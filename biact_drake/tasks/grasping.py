@@ -15,6 +15,8 @@ from pydrake.systems.framework import LeafSystem
 from biact_drake.core.config import NUM_JOINTS
 from biact_drake.station.operator import WaypointPlan, minimum_jerk
 
+TOUCH_RAMP = 0.15  # rad: a gentle touch's speed-up back to the closing rate
+
 
 @dc.dataclass(frozen=True)
 class Grasp:
@@ -29,10 +31,30 @@ class Grasp:
     grip_torque: float  # N·m felt on the leader's gripper that ends the closing (inf: none does)
     # rad: the closing stops here whatever is felt (an angle-only grip; 0: fully closed)
     close_to: float = 0.0
+    # A gentle first touch: between these two gripper angles (rad; touch_from > touch_to) the
+    # closing slows to touch_rate (rad/s; 0: none), then speeds up to close_rate again over the
+    # next TOUCH_RAMP rad (a sudden speed-up is felt as a grip: the fingers' inertia).
+    touch_rate: float = 0.0
+    touch_from: float = 0.0
+    touch_to: float = 0.0
 
     @property
     def end(self) -> float:
         return self.open_start + self.open_duration
+
+    @property
+    def touch_seconds(self) -> float:
+        """How long the gentle touch's span takes at its rate (s): the operator waits that much
+        longer for a grip (the span's time at close_rate is left in as margin)."""
+        span = self.touch_from - self.touch_to + TOUCH_RAMP
+        return span / self.touch_rate if self.touch_rate > 0.0 else 0.0
+
+    def closing_rate(self, command: float) -> float:
+        """The closing rate (rad/s) at gripper command ``command`` (before easing in)."""
+        if self.touch_rate <= 0.0 or command > self.touch_from:
+            return self.close_rate
+        past = min(1.0, max(0.0, self.touch_to - command) / TOUCH_RAMP)
+        return self.touch_rate + past * (self.close_rate - self.touch_rate)
 
 
 @dc.dataclass(frozen=True)
@@ -54,9 +76,11 @@ class ScriptedGraspOperator(LeafSystem):
     The arm joints follow the plan. In each grasp the gripper closes at ``close_rate`` (eased in
     over ``EASE_IN`` s) from ``close_start`` until the closing torque the hand feels on the
     leader's gripper, smoothed over ``FEEL_TIME_CONSTANT`` s as a hand would, reaches
-    ``grip_torque``; it then holds that grip until ``open_start`` and opens again. If a grip is
-    not felt by ``close_end`` the operator waits for it (up to ``MAX_WAIT`` in all) before moving
-    on: the plan's clock pauses, so a demonstration can run a little longer than its plan.
+    ``grip_torque``; it then holds that grip until ``open_start`` and opens again. A grasp with a
+    gentle touch closes more slowly over its touch span (:meth:`Grasp.closing_rate`). If a grip is
+    not felt by ``close_end`` the operator waits for it (up to ``MAX_WAIT`` in all, plus the time
+    the gentle touches take) before moving on: the plan's clock pauses, so a demonstration can run
+    a little longer than its plan.
 
     .. pydrake_system::
 
@@ -78,6 +102,7 @@ class ScriptedGraspOperator(LeafSystem):
         super().__init__()
         self.plan = plan
         self._period = period
+        self._max_wait = self.MAX_WAIT + sum(grasp.touch_seconds for grasp in plan.grasps)
         self._target = self.DeclareDiscreteState(np.concatenate(plan.arm.target(0.0)))
         # [grasp index (-1: none yet), gripper command, 1 once the grip is felt, gripper angle
         #  when the opening began, smoothed closing torque felt, seconds waited for grips]
@@ -105,7 +130,7 @@ class ScriptedGraspOperator(LeafSystem):
         if current >= 0:
             grasp = plan.grasps[current]
             waits = np.isfinite(grasp.grip_torque)  # an angle-only grip feels for nothing
-            if waits and not felt and grasp.close_end <= t < grasp.open_start and waited < self.MAX_WAIT:
+            if waits and not felt and grasp.close_end <= t < grasp.open_start and waited < self._max_wait:
                 waited += h
                 t -= h
         k = self._grasp_at(t)
@@ -121,7 +146,8 @@ class ScriptedGraspOperator(LeafSystem):
                 # judge the feel once they close at a steady rate.
                 if not felt and t > grasp.close_start + self.EASE_IN and feeling >= grasp.grip_torque:
                     felt = 1.0
-                closing_rate = 0.0 if felt else grasp.close_rate * min(1.0, (t - grasp.close_start) / self.EASE_IN)
+                ease = min(1.0, (t - grasp.close_start) / self.EASE_IN)
+                closing_rate = 0.0 if felt else grasp.closing_rate(command) * ease
                 command = max(command - closing_rate * h, grasp.close_to)
                 opened_from = command
                 position[-1], rate[-1] = command, -closing_rate

@@ -15,7 +15,9 @@ lets the soft one slide out (:func:`make_fixed_angle_plan`, the baseline that cl
 to one angle, shows it; docs/results.md has its numbers). The scripted demonstrator grips by
 feel, as a person does: it closes gently until the torque it feels on the leader's gripper
 reaches a firm grip, whatever depth that takes (:class:`~biact_drake.tasks.grasping.ScriptedGraspOperator`);
-it never reads a ball's stiffness or crush limit.
+it never reads a ball's stiffness or crush limit. With a touch rate (``collect --touch-rate``) it
+first touches gently, closing slowly over the ball's surface, which it sees (the same on every
+member), and squeezes on at its own rate once the touch is past.
 """
 
 from __future__ import annotations
@@ -47,6 +49,10 @@ TRAINED_MEMBERS = ("ball_very_soft", "ball_rigid")
 # (a faster closing overshoots on a rigid core before the feel catches up).
 GRIP_TORQUE = (0.09, 0.10)
 CLOSE_RATE = 0.6  # rad/s
+# A gentle first touch (``collect --touch-rate``): the span of the pads' gap, from this far
+# outside the ball's surface (it looks the same for every member) to this far inside, over which
+# the demonstrator closes at the touch rate instead of CLOSE_RATE (m).
+TOUCH_GAPS = (0.001, 0.002)
 # The baseline's grips: how far past the ball's surface the hand closes the gripper (m).
 BASELINE_SQUEEZES = (0.002, 0.004, 0.006, 0.008)
 # A soft core takes longer to reach the felt grip: the operator may wait for it (MAX_WAIT).
@@ -73,19 +79,39 @@ def check_member(object_name: str) -> None:
 
 
 def make_grip_by_feel_plan(
-    object_name: str, seed: int, home, *, grasp_opening: str = "fitted", stand_offset=(0.0, 0.0), nudge=None
+    object_name: str,
+    seed: int,
+    home,
+    *,
+    grasp_opening: str = "fitted",
+    stand_offset=(0.0, 0.0),
+    nudge=None,
+    touch_rate: float = 0.0,
 ) -> GraspPlan:
     """The pick-and-place demonstration of ``seed`` (the same poses, timing and path as the
     paper's task, a nudge followed as there), closed gently until the hand feels a firm grip, on
-    every core alike."""
+    every core alike. With a ``touch_rate`` (rad/s) the hand slows to it from just outside the
+    ball's surface to just inside (:data:`TOUCH_GAPS`), as a person touches first and then
+    squeezes, and goes on at CLOSE_RATE if no grip is felt by then."""
     check_member(object_name)
+    check_touch_rate(touch_rate)
     plan = make_pick_place_plan(
         object_name, seed, home, grasp_opening=grasp_opening, stand_offset=stand_offset, nudge=nudge
     )
     rng = np.random.default_rng([seed, 7])  # apart from the pick-and-place plan's draws
     (grasp,) = plan.grasps
     grasp = dc.replace(grasp, grip_torque=float(rng.uniform(*GRIP_TORQUE)), close_rate=CLOSE_RATE)
+    if touch_rate > 0.0:
+        outside, inside = TOUCH_GAPS
+        touch_from, touch_to = gripper_angle_for_gap(DIAMETER + outside), gripper_angle_for_gap(DIAMETER - inside)
+        grasp = dc.replace(grasp, touch_rate=float(touch_rate), touch_from=touch_from, touch_to=touch_to)
     return dc.replace(plan, grasps=(grasp,))
+
+
+def check_touch_rate(touch_rate: float, error: type[Exception] = ValueError) -> None:
+    """A gentle touch closes slower than CLOSE_RATE, or not at all (0: none)."""
+    if not (np.isfinite(touch_rate) and 0.0 <= touch_rate < CLOSE_RATE):
+        raise error(f"the touch rate must be in [0, {CLOSE_RATE}) rad/s (0: no gentle touch), got {touch_rate}")
 
 
 def make_fixed_angle_plan(object_name: str, seed: int, home, squeeze: float) -> GraspPlan:

@@ -183,6 +183,7 @@ def test_files_recorded_before_a_config_field_existed_are_kept(collection, tmp_p
         del old["controller"]["communication_delay"], old["view_position"]
         f.attrs["station_config"] = yaml_dump(old)
         del f.attrs["grasp_opening"]  # recorded before the option existed: fitted
+        del f.attrs["touch_rate"]  # ... and before grip_by_feel's gentle touch: none
     config = StationConfig()
     config.view_target = [0.0, 0.0, 0.0]
     assert existing_summary(job, job_attributes(job, config, CAMERAS, RecorderConfig())) is not None
@@ -190,6 +191,11 @@ def test_files_recorded_before_a_config_field_existed_are_kept(collection, tmp_p
     with pytest.raises(CollectionMismatchError, match=r"position_gain: \[400.0.*this job's 'position_gain: \[300.0"):
         existing_summary(job, job_attributes(job, config, CAMERAS, RecorderConfig()))
     with h5py.File(job.path, "a") as f:
+        f.attrs["touch_rate"] = 0.1  # a demonstrator that touched gently is another collection's
+    with pytest.raises(CollectionMismatchError, match="touch_rate is 0.1, this job's 0.0"):
+        existing_summary(job, job_attributes(job, StationConfig(), CAMERAS, RecorderConfig()))
+    with h5py.File(job.path, "a") as f:
+        del f.attrs["touch_rate"]
         f.attrs["station_config"] = "time_step: [0.001"  # not YAML: foreign, never a crash
     with pytest.raises(CollectionMismatchError, match="station_config is 'time_step"):
         existing_summary(job, job_attributes(job, StationConfig(), CAMERAS, RecorderConfig()))

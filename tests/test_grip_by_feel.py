@@ -160,8 +160,9 @@ def test_the_grip_probe_compares_the_plans_with_and_without_the_felt_torque(
     assert f"| {jobs[0].object_name} | {ball['demonstrator_hold_rad']:.2f} |" in table
 
 
-def _gripper_commands(plan, seconds: float) -> tuple[np.ndarray, np.ndarray]:
-    """The scripted operator's gripper command every 10 ms for ``seconds``, feeling nothing."""
+def _gripper_commands(plan, seconds: float) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """The scripted operator's gripper command every 10 ms for ``seconds``, feeling nothing, and
+    when it finished its plan (None: not by then)."""
     from pydrake.systems.analysis import Simulator
 
     from biact_drake.core.config import NUM_JOINTS
@@ -171,12 +172,14 @@ def _gripper_commands(plan, seconds: float) -> tuple[np.ndarray, np.ndarray]:
     simulator = Simulator(operator)
     context = simulator.get_mutable_context()
     operator.hand_torque_input.FixValue(context, np.zeros(NUM_JOINTS))
-    times, commands = [], []
+    times, commands, finished = [], [], None
     for t in np.arange(0.0, seconds, 0.01):
         simulator.AdvanceTo(t)
         times.append(t)
         commands.append(operator.GetOutputPort("hand_target").Eval(context)[NUM_JOINTS - 1])
-    return np.array(times), np.array(commands)
+        if finished is None and operator.finished(context):
+            finished = t
+    return np.array(times), np.array(commands), finished
 
 
 def test_a_gentle_touch_slows_the_closing_over_the_balls_surface_only():
@@ -193,11 +196,11 @@ def test_a_gentle_touch_slows_the_closing_over_the_balls_surface_only():
     assert grasp.touch_to == pytest.approx(gripper_angle_for_gap(grip_by_feel.DIAMETER - inside))
     # Everything but the touch is the plain plan's: the same seed's poses, timing and grip.
     assert dc.replace(grasp, touch_rate=0.0, touch_from=0.0, touch_to=0.0) == plain.grasps[0]
-    end = grasp.close_end + 5.0
-    times, commands = _gripper_commands(gentle, end)
-    _, plain_commands = _gripper_commands(plain, end)
+    end = gentle.duration + 6.0
+    times, commands, finished = _gripper_commands(gentle, end)
+    _, plain_commands, plain_finished = _gripper_commands(plain, end)
     rate = -np.gradient(commands, times)
-    closing = times > grasp.close_start + 0.5  # past the ease-in
+    closing = (times > grasp.close_start + 0.5) & (times < times[np.argmin(commands)])  # eased in, not yet shut
     above = closing & (commands > grasp.touch_from + 0.02)
     within = closing & (commands < grasp.touch_from - 0.01) & (commands > grasp.touch_to + 0.01)
     beyond = closing & (commands < grasp.touch_to - TOUCH_RAMP - 0.02) & (commands > 0.05)
@@ -205,36 +208,45 @@ def test_a_gentle_touch_slows_the_closing_over_the_balls_surface_only():
     np.testing.assert_allclose(rate[above], grip_by_feel.CLOSE_RATE, rtol=0.02)
     np.testing.assert_allclose(rate[within], 0.1, rtol=0.02)
     np.testing.assert_allclose(rate[beyond], grip_by_feel.CLOSE_RATE, rtol=0.02)
+    # Past the span it speeds up gradually (a sudden speed-up is felt as a grip), never at once.
+    ramp = closing & (commands < grasp.touch_to - 0.01) & (commands > grasp.touch_to - TOUCH_RAMP + 0.01)
+    assert ramp.sum() > 10 and np.all(np.diff(rate[ramp]) > 0)
+    assert 0.1 < rate[ramp].min() < rate[ramp].max() < grip_by_feel.CLOSE_RATE
+    assert np.diff(rate[closing & (commands > 0.05)]).max() < 0.05  # no sudden speed-up anywhere
     np.testing.assert_allclose(
         commands[times < grasp.close_start + 1.0], plain_commands[times < grasp.close_start + 1.0]
     )
     # Nothing felt, it waits longer for a grip than the plain operator: the touch's own time.
     assert grasp.touch_seconds == pytest.approx((grasp.touch_from - grasp.touch_to + TOUCH_RAMP) / 0.1)
+    assert finished - plain_finished == pytest.approx(grasp.touch_seconds, abs=0.02)
 
 
 def test_a_touch_rate_is_the_grip_by_feel_demonstrators_and_slower_than_its_closing(tmp_path):
     from biact_drake.data.collect import job_attributes, plan_collection
     from biact_drake.data.config import RecorderConfig
-    from biact_drake.data.episodes import ATTRIBUTE_DEFAULTS
     from biact_drake.evaluation.reproduce import ReproducePlan, plan_stages
 
     with pytest.raises(ValueError, match="no gentle touch"):
         plan_collection("pick_place", ["softball"], 1, tmp_path, touch_rate=0.1)
-    for bad in (-0.1, grip_by_feel.CLOSE_RATE, float("nan")):
+    for bad in (-0.1, 0.01, grip_by_feel.CLOSE_RATE, float("nan")):
         with pytest.raises(ValueError, match="touch rate must be in"):
             plan_collection("grip_by_feel", ["ball_rigid"], 1, tmp_path, touch_rate=bad)
     with pytest.raises(UserError, match="touch rate must be in"):
         ReproducePlan(out=tmp_path, tasks=("grip_by_feel",), touch_rate=1.0)
+    with pytest.raises(ValueError, match="touch rate must be in"):  # a demonstration checks it too
+        run_scripted_demonstration("grip_by_feel", "ball_rigid", 0, touch_rate=-0.1)
     (job,) = plan_collection("grip_by_feel", ["ball_rigid"], 1, tmp_path, touch_rate=0.1)
     assert job.touch_rate == 0.1
-    # A kept file must have been recorded with it (old files read as recorded without a touch).
-    attributes = job_attributes(job, StationConfig(), CameraConfig(), RecorderConfig())
-    assert attributes["touch_rate"] == 0.1 and ATTRIBUTE_DEFAULTS["touch_rate"] == 0.0
+    # A kept file must have been recorded with it (test_collect: and a file without it, without).
+    assert job_attributes(job, StationConfig(), CameraConfig(), RecorderConfig())["touch_rate"] == 0.1
     # reproduce collects with it, grip_by_feel only.
     plan = ReproducePlan(out=tmp_path, tasks=("grip_by_feel", "pick_place"), episodes=1, touch_rate=0.1)
     commands = {stage.name: stage.command for stage in plan_stages(plan) if stage.kind == "collect"}
     grip = commands["collect grip_by_feel"]
     assert grip[grip.index("--touch-rate") + 1] == "0.1"
+    odd = ReproducePlan(out=tmp_path, tasks=("grip_by_feel",), episodes=1, touch_rate=0.1234567)
+    (stage,) = [stage for stage in plan_stages(odd) if stage.kind == "collect"]
+    assert float(stage.command[stage.command.index("--touch-rate") + 1]) == 0.1234567  # not rounded
     assert "--touch-rate" not in commands["collect pick_place"]
 
 

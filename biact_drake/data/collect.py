@@ -118,7 +118,7 @@ def plan_collection(
     check_nudge(nudge_mm)
     if nudge_mm:
         spec.check_follows_nudge("--nudge")
-    if touch_rate:
+    if touch_rate != 0:
         spec.check_takes_touch("--touch-rate")
         check_touch_rate(touch_rate)
     jobs = []

@@ -30,7 +30,8 @@ def describe_episodes(paths: Sequence[str | Path]) -> dict:
     """What a set of episode files holds, checked to be one task recorded one way.
 
     Returns the task, the sorted objects, each episode's (name, object, seed, the scripted
-    operator's grasp opening, the object's colour in the images, the stand's offset, the nudge), the image size per
+    operator's grasp opening, the object's colour in the images, the stand's offset, the nudge, the
+    demonstrator's touch rate), the image size per
     camera and the common attributes of :data:`UNIFORM_ATTRS`: what a checkpoint records of its
     training data, so that a policy is evaluated on the task, cameras and signals it learned from.
     Raises :class:`MixedEpisodesError` naming the first file that differs (another task, image

@@ -82,7 +82,8 @@ class ReproducePlan:
             raise UserError(f"--checkpoint must be best or last, got {self.checkpoint!r}")
         if self.episodes < 1 or self.workers < 1 or any(n < 1 for n in self.trials.values()):
             raise UserError("episodes, workers and trials must be >= 1")
-        from biact_drake.data.collect import check_nudge, check_stand_spread, check_touch_rate
+        from biact_drake.data.collect import check_nudge, check_stand_spread
+        from biact_drake.tasks.grip_by_feel import check_touch_rate
 
         check_stand_spread(self.stand_spread, UserError)
         check_nudge(self.nudge_mm, UserError)
@@ -222,7 +223,7 @@ def plan_stages(plan: ReproducePlan) -> list[Stage]:
         command += ["--workers", str(plan.workers), "--camera-size", size]
         command += ["--grasp-opening", plan.grasp_opening, "--object-colors", plan.object_colors]
         command += ["--stand-spread", f"{spread:g}", "--nudge", f"{nudge:g}", "--json"]
-        command += ["--touch-rate", f"{touch:g}"] if touch else []
+        command += ["--touch-rate", repr(float(touch))] if touch else []  # exactly: the files must match
         stages.append(Stage("collect", f"collect {task}", command, collected, logs / f"collect_{task}.log"))
     for task in plan.tasks:
         for variant, seed in plan.runs(task):

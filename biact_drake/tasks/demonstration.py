@@ -18,6 +18,7 @@ from biact_drake.station.config import CameraConfig, StationConfig
 from biact_drake.tasks import get_task, judge_run
 from biact_drake.tasks.disturbances import NUDGE_SECONDS, NudgeForces, combined_forces, nudge_path
 from biact_drake.tasks.grasping import GraspPlan, ScriptedGraspOperator
+from biact_drake.tasks.grip_by_feel import check_touch_rate
 from biact_drake.tasks.pick_place import STAND_XY
 
 JUDGE_PERIOD = 0.01  # s: the judges read the true state on the 100 Hz grid
@@ -80,8 +81,9 @@ def run_scripted_demonstration(
         if plan is not None:
             raise ValueError("give the stand offset to the plan (make_plan's stand_offset), not beside a plan")
         options["stand_offset"] = tuple(float(v) for v in stand_offset)
-    if touch_rate > 0:
+    if touch_rate != 0:
         spec.check_takes_touch()
+        check_touch_rate(touch_rate)
         if plan is not None:
             raise ValueError("give the touch rate to the plan (make_plan's touch_rate), not beside a plan")
         options["touch_rate"] = float(touch_rate)

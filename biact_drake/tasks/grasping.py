@@ -49,7 +49,7 @@ class Grasp:
         span = self.touch_from - self.touch_to + TOUCH_RAMP
         return span / self.touch_rate if self.touch_rate > 0.0 else 0.0
 
-    def closing_rate(self, command: float) -> float:
+    def rate_at(self, command: float) -> float:
         """The closing rate (rad/s) at gripper command ``command`` (before easing in)."""
         if self.touch_rate <= 0.0 or command > self.touch_from:
             return self.close_rate
@@ -77,7 +77,7 @@ class ScriptedGraspOperator(LeafSystem):
     over ``EASE_IN`` s) from ``close_start`` until the closing torque the hand feels on the
     leader's gripper, smoothed over ``FEEL_TIME_CONSTANT`` s as a hand would, reaches
     ``grip_torque``; it then holds that grip until ``open_start`` and opens again. A grasp with a
-    gentle touch closes more slowly over its touch span (:meth:`Grasp.closing_rate`). If a grip is
+    gentle touch closes more slowly over its touch span (:meth:`Grasp.rate_at`). If a grip is
     not felt by ``close_end`` the operator waits for it (up to ``MAX_WAIT`` in all, plus the time
     the gentle touches take) before moving on: the plan's clock pauses, so a demonstration can run
     a little longer than its plan.
@@ -147,7 +147,7 @@ class ScriptedGraspOperator(LeafSystem):
                 if not felt and t > grasp.close_start + self.EASE_IN and feeling >= grasp.grip_torque:
                     felt = 1.0
                 ease = min(1.0, (t - grasp.close_start) / self.EASE_IN)
-                closing_rate = 0.0 if felt else grasp.closing_rate(command) * ease
+                closing_rate = 0.0 if felt else grasp.rate_at(command) * ease
                 command = max(command - closing_rate * h, grasp.close_to)
                 opened_from = command
                 position[-1], rate[-1] = command, -closing_rate

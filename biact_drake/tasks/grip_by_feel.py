@@ -53,6 +53,8 @@ CLOSE_RATE = 0.6  # rad/s
 # outside the ball's surface (it looks the same for every member) to this far inside, over which
 # the demonstrator closes at the touch rate instead of CLOSE_RATE (m).
 TOUCH_GAPS = (0.001, 0.002)
+# The slowest touch (rad/s): slower, the demonstrations outgrow an evaluation's time cap.
+MIN_TOUCH_RATE = 0.05
 # The baseline's grips: how far past the ball's surface the hand closes the gripper (m).
 BASELINE_SQUEEZES = (0.002, 0.004, 0.006, 0.008)
 # A soft core takes longer to reach the felt grip: the operator may wait for it (MAX_WAIT).
@@ -109,9 +111,11 @@ def make_grip_by_feel_plan(
 
 
 def check_touch_rate(touch_rate: float, error: type[Exception] = ValueError) -> None:
-    """A gentle touch closes slower than CLOSE_RATE, or not at all (0: none)."""
-    if not (np.isfinite(touch_rate) and 0.0 <= touch_rate < CLOSE_RATE):
-        raise error(f"the touch rate must be in [0, {CLOSE_RATE}) rad/s (0: no gentle touch), got {touch_rate}")
+    """A gentle touch closes slower than CLOSE_RATE, but not below MIN_TOUCH_RATE (0: no touch)."""
+    if touch_rate != 0.0 and not (np.isfinite(touch_rate) and MIN_TOUCH_RATE <= touch_rate < CLOSE_RATE):
+        raise error(
+            f"the touch rate must be in [{MIN_TOUCH_RATE}, {CLOSE_RATE}) rad/s, or 0 (no gentle touch); got {touch_rate}"
+        )
 
 
 def make_fixed_angle_plan(object_name: str, seed: int, home, squeeze: float) -> GraspPlan:

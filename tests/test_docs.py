@@ -102,6 +102,29 @@ def test_the_papers_total_beside_a_subset_is_its_mean_over_those_objects():
     assert f"| **all** | 100 | {nine[0]} | {nine[1]} |" in paper_table([record(PAPER_TOTAL)])
 
 
+def test_a_seeds_table_reads_each_runs_seed_from_its_label_and_sets_the_paper_beside_pick_and_place_only():
+    from biact_drake.evaluation.study import seeds_table
+
+    def record(task, label, rate):
+        return {
+            "task": task,
+            "label": label,
+            "success": {"total": rate},
+            "success_by_object": {"ball_soft": {"total": rate}},
+        }
+
+    grips = [[record("grip_by_feel", f"Bi-ACT, seed {s}, ensembled", r) for s, r in ((0, 0.4), (1, 0.6))]]
+    table = seeds_table(grips)
+    assert table.splitlines()[0] == "| object | Bi-ACT, seeds 0 / 1 | Bi-ACT mean |"
+    assert table.splitlines()[-1] == "| **all** | 40 / 60 | 50.0 |"
+    pick_place = seeds_table([[record("pick_place", "w/o force seed 2", 1.0)]])
+    assert pick_place.splitlines()[0].endswith("| w/o force mean | paper Bi-ACT / w/o force |")
+    with pytest.raises(ValueError, match="names its training seed"):
+        seeds_table([[record("grip_by_feel", "Bi-ACT, ensembled", 0.4)]])
+    with pytest.raises(ValueError, match="one task"):
+        seeds_table([grips[0], [record("pick_place", "w/o force seed 0", 1.0)]])
+
+
 def test_the_study_command_takes_no_flag_for_a_document(tmp_path, capsys):
     """``--help`` prints the usage; an unknown flag is refused, not opened as a file to rewrite."""
     from biact_drake.evaluation.study import main

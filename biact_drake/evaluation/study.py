@@ -104,15 +104,31 @@ def stages_table(record: dict) -> str:
     return "\n".join(lines)
 
 
+def _seed_label(label: str) -> tuple[str, str]:
+    """A seed run's label split into its variant's name and its seed: "Bi-ACT seed 1" and
+    "Bi-ACT, seed 1, ensembled" both give ("Bi-ACT", "1")."""
+    match = re.fullmatch(r"(.*?),? seed (\d+)(?:,.*)?", label)
+    if not match:
+        raise ValueError(f"a seeds table's label names its training seed ('NAME seed N'), got {label!r}")
+    return match.group(1), match.group(2)
+
+
 def seeds_table(groups: Sequence[Sequence[dict]]) -> str:
     """Total success (%) per object of several training seeds of each variant: per group (a
-    variant's seeds) the seeds' values "a / b / c" and their mean, the paper's beside them."""
+    variant's seeds) the seeds' values "a / b / c" and their mean, the paper's beside them on
+    pick-and-place (the paper has no other task's objects)."""
+    task = {record["task"] for group in groups for record in group}
+    if len(task) != 1:
+        raise ValueError(f"a table's files are of one task, got {sorted(task)}")
+    pick_place = task == {"pick_place"}
     objects = list(dict.fromkeys(name for group in groups for r in group for name in r["success_by_object"]))
     header = ["object"]
     for group in groups:
-        name = group[0]["label"].rsplit(" seed", 1)[0]
-        header += [f"{name}, seeds " + " / ".join(r["label"].rsplit(" seed ", 1)[-1] for r in group), f"{name} mean"]
-    header += ["paper Bi-ACT / w/o force"]
+        labels = [_seed_label(r["label"]) for r in group]
+        name = labels[0][0]
+        header += [f"{name}, seeds " + " / ".join(seed for _, seed in labels), f"{name} mean"]
+    if pick_place:
+        header += ["paper Bi-ACT / w/o force"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
 
     def cells(rates):
@@ -122,13 +138,15 @@ def seeds_table(groups: Sequence[Sequence[dict]]) -> str:
         row = [name]
         for group in groups:
             row += cells([r["success_by_object"][name]["total"] for r in group])
-        row.append("{} / {}".format(*PAPER_TOTAL.get(name, ("–", "–"))))
+        if pick_place:
+            row.append("{} / {}".format(*PAPER_TOTAL.get(name, ("–", "–"))))
         lines.append("| " + " | ".join(row) + " |")
     row = ["**all**"]
     for group in groups:
         row += cells([r["success"]["total"] for r in group])
-    means = [sum(p[k] for p in PAPER_TOTAL.values()) / len(PAPER_TOTAL) for k in (0, 1)]
-    row.append(f"{means[0]:.1f} / {means[1]:.1f}")
+    if pick_place:
+        means = [sum(p[k] for p in PAPER_TOTAL.values()) / len(PAPER_TOTAL) for k in (0, 1)]
+        row.append(f"{means[0]:.1f} / {means[1]:.1f}")
     lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 

@@ -115,12 +115,14 @@ def test_a_seeds_table_reads_each_runs_seed_from_its_label_and_sets_the_paper_be
 
     grips = [[record("grip_by_feel", f"Bi-ACT, seed {s}, ensembled", r) for s, r in ((0, 0.4), (1, 0.6))]]
     table = seeds_table(grips)
-    assert table.splitlines()[0] == "| object | Bi-ACT, seeds 0 / 1 | Bi-ACT mean |"
+    assert table.splitlines()[0] == "| object | Bi-ACT, ensembled, seeds 0 / 1 | Bi-ACT, ensembled mean |"
     assert table.splitlines()[-1] == "| **all** | 40 / 60 | 50.0 |"
     pick_place = seeds_table([[record("pick_place", "w/o force seed 2", 1.0)]])
     assert pick_place.splitlines()[0].endswith("| w/o force mean | paper Bi-ACT / w/o force |")
     with pytest.raises(ValueError, match="names its training seed"):
         seeds_table([[record("grip_by_feel", "Bi-ACT, ensembled", 0.4)]])
+    with pytest.raises(ValueError, match="one variant's seeds"):
+        seeds_table([[*grips[0], record("grip_by_feel", "w/o force, seed 2, ensembled", 0.4)]])
     with pytest.raises(ValueError, match="one task"):
         seeds_table([grips[0], [record("pick_place", "w/o force seed 0", 1.0)]])
 

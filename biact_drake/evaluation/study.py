@@ -105,12 +105,12 @@ def stages_table(record: dict) -> str:
 
 
 def _seed_label(label: str) -> tuple[str, str]:
-    """A seed run's label split into its variant's name and its seed: "Bi-ACT seed 1" and
-    "Bi-ACT, seed 1, ensembled" both give ("Bi-ACT", "1")."""
-    match = re.fullmatch(r"(.*?),? seed (\d+)(?:,.*)?", label)
+    """A seed run's label split into its variant's name and its seed: "Bi-ACT seed 1" gives
+    ("Bi-ACT", "1"), "Bi-ACT, seed 1, ensembled" ("Bi-ACT, ensembled", "1")."""
+    match = re.fullmatch(r"(.*?),? seed (\d+)(,.*)?", label)
     if not match:
         raise ValueError(f"a seeds table's label names its training seed ('NAME seed N'), got {label!r}")
-    return match.group(1), match.group(2)
+    return match.group(1) + (match.group(3) or ""), match.group(2)
 
 
 def seeds_table(groups: Sequence[Sequence[dict]]) -> str:
@@ -126,6 +126,8 @@ def seeds_table(groups: Sequence[Sequence[dict]]) -> str:
     for group in groups:
         labels = [_seed_label(r["label"]) for r in group]
         name = labels[0][0]
+        if any(other != name for other, _ in labels):
+            raise ValueError(f"a seeds table's group is one variant's seeds, got {[r['label'] for r in group]}")
         header += [f"{name}, seeds " + " / ".join(seed for _, seed in labels), f"{name} mean"]
     if pick_place:
         header += ["paper Bi-ACT / w/o force"]

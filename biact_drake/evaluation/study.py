@@ -52,12 +52,25 @@ PAPER_DRAWER = 100  # % at every stage, Bi-ACT, 5 trials
 _MARKER = re.compile(r"(<!-- table: (\w+) ([^>]*?) -->\n)(.*?)(<!-- /table -->)", re.S)
 
 
-def paper_table(records: Sequence[dict]) -> str:
-    """Total success (%) per object, one column per record (its label), the paper's beside them."""
+def _is_pick_place(records) -> bool:
+    """Whether the table's records, all of one task (else an error), are pick-and-place: the one
+    task the paper's figures go beside."""
     task = {record["task"] for record in records}
     if len(task) != 1:
         raise ValueError(f"a table's files are of one task, got {sorted(task)}")
-    pick_place = task == {"pick_place"}
+    return task == {"pick_place"}
+
+
+def _paper_means(objects) -> list[str]:
+    """The paper's Bi-ACT and w/o-force means over those of ``objects`` it has (all nine: its own
+    totals), or dashes if none."""
+    shown = [PAPER_TOTAL[name] for name in objects if name in PAPER_TOTAL]
+    return [f"{sum(p[k] for p in shown) / len(shown):.1f}" if shown else "–" for k in (0, 1)]
+
+
+def paper_table(records: Sequence[dict]) -> str:
+    """Total success (%) per object, one column per record (its label), the paper's beside them."""
+    pick_place = _is_pick_place(records)
     objects = list(dict.fromkeys(name for record in records for name in record["success_by_object"]))
     header = ["object", *(record["label"] for record in records)]
     if pick_place:
@@ -72,8 +85,7 @@ def paper_table(records: Sequence[dict]) -> str:
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     totals = [percent(record["success"]["total"]) for record in records]
     if pick_place:  # the paper's mean over this table's objects (all nine: its own total)
-        shown = [PAPER_TOTAL[name] for name in objects if name in PAPER_TOTAL]
-        totals += [f"{sum(p[k] for p in shown) / len(shown):.1f}" if shown else "–" for k in (0, 1)]
+        totals += _paper_means(objects)
     lines.append("| **all** | " + " | ".join(totals) + " |")
     runs = {(r["trials"], r["eval_seed_set"]) for r in records}
     if len(runs) == 1:
@@ -82,7 +94,7 @@ def paper_table(records: Sequence[dict]) -> str:
     else:
         how = "; ".join(f"{r['label']}: {r['trials']} trials, seed set {r['eval_seed_set']}" for r in records)
     lines += ["", f"Total success (%): {how}."]
-    if task == {"drawer"}:  # the paper has no other task (grip_by_feel is this lab's)
+    if records[0]["task"] == "drawer":  # the paper has no other task (grip_by_feel is this lab's)
         lines[-1] += f" The paper: Bi-ACT {PAPER_DRAWER} % at every stage over 5 trials."
     return "\n".join(lines)
 
@@ -117,10 +129,7 @@ def seeds_table(groups: Sequence[Sequence[dict]]) -> str:
     """Total success (%) per object of several training seeds of each variant: per group (a
     variant's seeds) the seeds' values "a / b / c" and their mean, the paper's beside them on
     pick-and-place (the paper has no other task's objects)."""
-    task = {record["task"] for group in groups for record in group}
-    if len(task) != 1:
-        raise ValueError(f"a table's files are of one task, got {sorted(task)}")
-    pick_place = task == {"pick_place"}
+    pick_place = _is_pick_place([record for group in groups for record in group])
     objects = list(dict.fromkeys(name for group in groups for r in group for name in r["success_by_object"]))
     header = ["object"]
     for group in groups:
@@ -147,8 +156,7 @@ def seeds_table(groups: Sequence[Sequence[dict]]) -> str:
     for group in groups:
         row += cells([r["success"]["total"] for r in group])
     if pick_place:
-        means = [sum(p[k] for p in PAPER_TOTAL.values()) / len(PAPER_TOTAL) for k in (0, 1)]
-        row.append(f"{means[0]:.1f} / {means[1]:.1f}")
+        row.append(" / ".join(_paper_means(objects)))
     lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The remedy against the weakest factors (docs/study/12-breaking-points.md): the shipped recipe on
-# demonstrations whose stand starts anywhere within 4 cm and whose object is nudged up to 30 mm
-# during the approach, the operator re-grasping it. Three stages, each resumable (run the script
-# again with the same OUT_DIR):
+# demonstrations whose stand starts anywhere within SPREAD m (default 0.04) and whose object is
+# nudged up to NUDGE mm (default 30; 0 for none) during the approach, the operator re-grasping it.
+# SPREAD=0.04 NUDGE=0 is the stand spread alone, SPREAD=0 NUDGE=30 the nudge alone. Three stages,
+# each resumable (run the script again with the same OUT_DIR and settings):
 #
 #   docs/study/scripts/remedy.sh OUT_DIR
 #
@@ -19,25 +20,34 @@ biact=${BIACT_DRAKE:-biact-drake}
 here=$(cd "$(dirname "$0")" && pwd)
 objects=foam_ball,softball,canele,glue_jar,eye_cream_jar
 variants=${VARIANTS:-bi_act no_force}
+spread=${SPREAD:-0.04}
+nudge=${NUDGE:-30}
+# What the demonstrations vary, for the labels and notes.
+what=()
+nonzero() { awk "BEGIN{exit !($1 > 0)}"; }
+nonzero "$spread" && what+=("stand spread $(awk "BEGIN{print $spread*100}") cm")
+nonzero "$nudge" && what+=("nudges to $nudge mm")
+[ ${#what[@]} -gt 0 ] || { echo "SPREAD and NUDGE are both 0: that is the shipped recipe" >&2; exit 2; }
+what=$(IFS=,; echo "${what[*]}" | sed 's/,/, /g')
 mkdir -p "$out"
 printf 'base: cpu\naugment_force_noise: 0.5\naugment_color: 0.3\n' > "$out/colour.yaml"
 
 echo "== reproduce"
 "$biact" reproduce --out "$out/repro" --task pick_place --grasp-opening full --object-colors random \
-    --stand-spread 0.04 --nudge 30 --config "$out/colour.yaml" --seeds 0 --variants "${variants// /,}" \
+    --stand-spread "$spread" --nudge "$nudge" --config "$out/colour.yaml" --seeds 0 --variants "${variants// /,}" \
     --mode ensemble --workers 2 \
     > "$out/reproduce.log" 2>&1
 declare -A policies
 for variant in $variants; do
     policies[$variant]=$out/remedy_$variant.pt
     [ -f "${policies[$variant]}" ] || "$biact" export-policy "$out/repro/runs/pick_place_${variant}_s0/best.pt" \
-        "${policies[$variant]}" --mode ensemble --note "the remedy (docs/study/12): stand spread 0.04 m, nudges up to 30 mm"
+        "${policies[$variant]}" --mode ensemble --note "the remedy (docs/study/12): $what"
 done
 
 echo "== breaking points"
 BI_ACT=${policies[bi_act]:-} NO_FORCE=${policies[no_force]:-} BI_ACT_LABEL="Bi-ACT, remedy" \
     NO_FORCE_LABEL="w/o force, remedy" VARIANTS=$variants ONLY=object_x,object_y,nudge NAME=breaking_remedy.json \
-    NOTE="the remedy's pair (stand spread 4 cm, nudges to 30 mm), ensembled, foam ball, softball, canelé, glue jar and eye-cream jar × 5 trials per value, evaluation seed set 2" \
+    NOTE="the remedy's pair ($what), ensembled, foam ball, softball, canelé, glue jar and eye-cream jar × 5 trials per value, evaluation seed set 2" \
     BIACT_DRAKE=$biact bash "$here/breaking_points.sh" "$out/breaking"
 
 echo "== the aim's points"

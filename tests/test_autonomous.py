@@ -485,6 +485,12 @@ def test_ensemble_mode_weighs_the_chunks_at_the_configured_rate():
     np.testing.assert_allclose(waist[0.0] - waist[20.0], 0.04, atol=1e-6)
 
 
+def test_the_ensembling_rate_may_favour_the_newer_chunks_down_to_minus_one():
+    ExecutionConfig(mode="ensemble", ensemble_rate=-1.0)
+    with pytest.raises(ConfigError, match=r"ensemble_rate must be >= -1"):
+        ExecutionConfig(mode="ensemble", ensemble_rate=-1.5)
+
+
 def test_a_command_just_past_a_joint_limit_is_clamped_to_it_not_held():
     def open_past_the_stop(chunk, calls):
         chunk[:, NUM_JOINTS - 1] = 2.78  # the gripper's stop is 2.75 rad (27.5 mm)

@@ -45,3 +45,19 @@ def test_act_default_rate_and_vector_actions():
 def test_rejects_a_chunk_of_the_wrong_length():
     with pytest.raises(ValueError, match=r"\(3, D\)"):
         TemporalEnsembler(chunk_size=3).step(np.zeros((4, 15)))
+
+
+def test_a_negative_rate_weighs_the_newer_chunks_more():
+    ensembler = TemporalEnsembler(chunk_size=3, m=-1.0)
+    old, new = np.zeros((3, 1)), np.ones((3, 1))
+    ensembler.step(old)
+    # Step 1: the old chunk's entry weighs 1, the new chunk's e^1.
+    assert ensembler.step(new) == pytest.approx([math.e / (1 + math.e)])
+
+
+def test_a_rate_whose_weights_overflow_is_refused():
+    TemporalEnsembler(chunk_size=101, m=-7.0)  # exp(700): the largest finite weight allowed
+    with pytest.raises(ValueError, match=r">= -7 for chunks of 101"):
+        TemporalEnsembler(chunk_size=101, m=-7.1)
+    with pytest.raises(ValueError, match="finite"):
+        TemporalEnsembler(chunk_size=3, m=math.nan)

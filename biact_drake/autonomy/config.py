@@ -21,7 +21,8 @@ class ExecutionConfig(Validated):
 
     # "chunk" (the Bi-ACT paper): query every `execute_steps` policy steps and execute that many
     # commands of the chunk, one per step. "ensemble" (ACT): query every step and average the
-    # overlapping chunks with weights exp(−ensemble_rate·i), i = 0 the oldest.
+    # overlapping chunks with weights exp(−ensemble_rate·i), i = 0 the oldest (ACT's 0.01; 0 weighs
+    # all alike; a negative rate weighs the newer chunks more, reacting sooner).
     mode: str = "chunk"
     # Chunk mode: commands executed per query; 0 means the whole chunk (k, the paper).
     execute_steps: int = 0
@@ -95,7 +96,9 @@ class ExecutionConfig(Validated):
             )
         if not isinstance(self.execute_steps, int) or isinstance(self.execute_steps, bool) or self.execute_steps < 0:
             raise ConfigError(f"execution.execute_steps must be an integer >= 0, got {self.execute_steps!r}")
-        check_scalar("execution.ensemble_rate", self.ensemble_rate, nonnegative=True)
+        # At −1 the newest chunk is all but alone (e^1 times the one before it); the ensembler also
+        # checks, with the policy's chunk size, that the weights stay finite.
+        check_number("execution.ensemble_rate", self.ensemble_rate, low=-1.0)
         check_scalar("execution.rate_hz", self.rate_hz, positive=True)
         check_scalar("execution.position_margin", self.position_margin, nonnegative=True)
         check_scalar("execution.velocity_margin", self.velocity_margin, nonnegative=True)

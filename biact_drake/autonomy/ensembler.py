@@ -3,7 +3,10 @@
 Every step, the executed action is a weighted average of what every still-valid chunk says about
 that step. A chunk predicted at step s covers steps s .. s+k-1. At step t the candidates are the
 chunks still covering t, oldest first, weighted w_i = exp(−m·i) with i = 0 for the oldest,
-normalised to sum to 1 (m = 0.01 in ACT: older predictions weigh slightly more).
+normalised to sum to 1 (m = 0.01 in ACT: older predictions weigh slightly more). A negative m
+weighs the newer predictions more (m = −0.05 over k = 100: the newest chunk 141 times the
+oldest), so what the policy sees now, a rising τ̂ say, reaches the command sooner; the price is
+the smoothing that ensembling exists for.
 
 The average is kept online, as running sums per future step (LeRobot's ACT does the same): a
 chunk's entry for a step that i earlier chunks already cover is added with weight w_i. Its whole
@@ -17,6 +20,9 @@ import math
 
 import numpy as np
 
+# The largest exponent of a weight, −m·i: exp(700) is a finite double, exp(710) is not.
+MAX_LOG_WEIGHT = 700.0
+
 
 class TemporalEnsembler:
     """Call :meth:`step` once per control step, with the chunk predicted at that step or None."""
@@ -24,8 +30,12 @@ class TemporalEnsembler:
     def __init__(self, chunk_size: int, m: float = 0.01, action_dim: int | None = None):
         if chunk_size <= 0:
             raise ValueError(f"chunk_size must be positive, got {chunk_size}")
-        if not math.isfinite(m) or m < 0:
-            raise ValueError(f"the ensembling rate m must be >= 0, got {m}")
+        # exp(−m·(k − 1)) must stay a float: m >= −700 / (k − 1) (−7 at k = 101).
+        if not math.isfinite(m) or -m * (chunk_size - 1) > MAX_LOG_WEIGHT:
+            raise ValueError(
+                f"the ensembling rate m must be finite and >= {-MAX_LOG_WEIGHT / max(chunk_size - 1, 1):g} "
+                f"for chunks of {chunk_size}, got {m}"
+            )
         self.chunk_size = chunk_size
         self.m = m
         # w_i for the i-th chunk to cover a step, and their running totals W_n = w_0 + ... + w_{n-1}.

@@ -119,6 +119,8 @@ class BiActPolicySystem(LeafSystem):
                 f"execution.execute_steps {execution.execute_steps} exceeds the chunk size {self.chunk_size}"
             )
         self.execute_steps = execution.execute_steps or self.chunk_size
+        if execution.mode == "ensemble":
+            TemporalEnsembler(self.chunk_size, execution.ensemble_rate)  # a rate this chunk size can weigh, now
         self.period = 1.0 / execution.rate_hz
         ratio = self.period / control_period
         if abs(ratio - round(ratio)) > 1e-9:

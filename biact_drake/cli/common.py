@@ -166,7 +166,8 @@ def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=defaults.ensemble_rate,
         metavar="M",
-        help="ensemble mode: chunks weigh exp(-M·i), i = 0 the oldest (default: ACT's 0.01; 0: all alike)",
+        help="ensemble mode: chunks weigh exp(-M·i), i = 0 the oldest (default: ACT's 0.01; 0: all alike; "
+        "negative: the newer weigh more)",
     )
     parser.add_argument(
         "--force-channel",
@@ -317,7 +318,6 @@ NONNEGATIVE_FLAGS = (
     "seed",
     "workers",
     "execute_steps",
-    "ensemble_rate",
     "done_after_motion",
     "force_cutoff",
     "loader_workers",
@@ -326,7 +326,11 @@ NONNEGATIVE_FLAGS = (
 
 
 def check_flags(args: argparse.Namespace) -> None:
-    for names, test, words in ((POSITIVE_FLAGS, lambda v: v > 0, "> 0"), (NONNEGATIVE_FLAGS, lambda v: v >= 0, ">= 0")):
+    for names, test, words in (
+        (POSITIVE_FLAGS, lambda v: v > 0, "> 0"),
+        (NONNEGATIVE_FLAGS, lambda v: v >= 0, ">= 0"),
+        (("ensemble_rate",), lambda v: v >= -1, ">= -1"),  # ExecutionConfig's bound
+    ):
         for name in names:
             value = getattr(args, name, None)
             if value is not None and not test(value):

@@ -8,11 +8,20 @@ import dataclasses as dc
 
 from biact_drake.core.config import EXECUTION_MODES, ConfigError, Validated, check_number, check_scalar
 
-__all__ = ["CHUNK_BOUNDARIES", "COMMAND_HOLDS", "EXECUTION_MODES", "FORCE_CHANNELS", "ExecutionConfig"]
+__all__ = [
+    "CHUNK_BOUNDARIES",
+    "COMMAND_HOLDS",
+    "EXECUTION_MODES",
+    "FORCE_CHANNELS",
+    "MIN_ENSEMBLE_RATE",
+    "ExecutionConfig",
+]
 
 COMMAND_HOLDS = ("foh", "zoh")
 CHUNK_BOUNDARIES = ("next", "hold")
 FORCE_CHANNELS = ("all", "gripper", "none")
+# The lowest ensembling rate: at −1 the newest chunk is all but alone (e^1 times the one before it).
+MIN_ENSEMBLE_RATE = -1.0
 
 
 @dc.dataclass
@@ -96,9 +105,8 @@ class ExecutionConfig(Validated):
             )
         if not isinstance(self.execute_steps, int) or isinstance(self.execute_steps, bool) or self.execute_steps < 0:
             raise ConfigError(f"execution.execute_steps must be an integer >= 0, got {self.execute_steps!r}")
-        # At −1 the newest chunk is all but alone (e^1 times the one before it); the ensembler also
-        # checks, with the policy's chunk size, that the weights stay finite.
-        check_number("execution.ensemble_rate", self.ensemble_rate, low=-1.0)
+        # The ensembler also checks, with the policy's chunk size, that the weights stay finite.
+        check_number("execution.ensemble_rate", self.ensemble_rate, low=MIN_ENSEMBLE_RATE)
         check_scalar("execution.rate_hz", self.rate_hz, positive=True)
         check_scalar("execution.position_margin", self.position_margin, nonnegative=True)
         check_scalar("execution.velocity_margin", self.velocity_margin, nonnegative=True)

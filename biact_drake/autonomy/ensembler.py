@@ -24,18 +24,23 @@ import numpy as np
 MAX_LOG_WEIGHT = 700.0
 
 
+def check_rate(chunk_size: int, m: float) -> None:
+    """Raises ValueError unless chunks of ``chunk_size`` can be ensembled at rate ``m``."""
+    if chunk_size <= 0:
+        raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+    # exp(−m·(k − 1)) must stay a float: m >= −700 / (k − 1) (−7 at k = 101).
+    if not math.isfinite(m) or -m * (chunk_size - 1) > MAX_LOG_WEIGHT:
+        raise ValueError(
+            f"the ensembling rate m must be finite and >= {-MAX_LOG_WEIGHT / max(chunk_size - 1, 1):g} "
+            f"for chunks of {chunk_size}, got {m}"
+        )
+
+
 class TemporalEnsembler:
     """Call :meth:`step` once per control step, with the chunk predicted at that step or None."""
 
     def __init__(self, chunk_size: int, m: float = 0.01, action_dim: int | None = None):
-        if chunk_size <= 0:
-            raise ValueError(f"chunk_size must be positive, got {chunk_size}")
-        # exp(−m·(k − 1)) must stay a float: m >= −700 / (k − 1) (−7 at k = 101).
-        if not math.isfinite(m) or -m * (chunk_size - 1) > MAX_LOG_WEIGHT:
-            raise ValueError(
-                f"the ensembling rate m must be finite and >= {-MAX_LOG_WEIGHT / max(chunk_size - 1, 1):g} "
-                f"for chunks of {chunk_size}, got {m}"
-            )
+        check_rate(chunk_size, m)
         self.chunk_size = chunk_size
         self.m = m
         # w_i for the i-th chunk to cover a step, and their running totals W_n = w_0 + ... + w_{n-1}.

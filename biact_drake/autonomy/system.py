@@ -34,7 +34,7 @@ from pydrake.systems.sensors import ImageRgba8U
 
 from biact_drake.autonomy.command import CommandLimits, held
 from biact_drake.autonomy.config import ExecutionConfig
-from biact_drake.autonomy.ensembler import TemporalEnsembler
+from biact_drake.autonomy.ensembler import TemporalEnsembler, check_rate
 from biact_drake.core.config import ARM_STATE_SIZE, CAMERA_NAMES, NUM_JOINTS
 from biact_drake.station.cameras import rgb_array
 
@@ -120,7 +120,7 @@ class BiActPolicySystem(LeafSystem):
             )
         self.execute_steps = execution.execute_steps or self.chunk_size
         if execution.mode == "ensemble":
-            TemporalEnsembler(self.chunk_size, execution.ensemble_rate)  # a rate this chunk size can weigh, now
+            check_rate(self.chunk_size, execution.ensemble_rate)  # refused now, not at the first query
         self.period = 1.0 / execution.rate_hz
         ratio = self.period / control_period
         if abs(ratio - round(ratio)) > 1e-9:

@@ -326,10 +326,12 @@ NONNEGATIVE_FLAGS = (
 
 
 def check_flags(args: argparse.Namespace) -> None:
+    from biact_drake.autonomy.config import MIN_ENSEMBLE_RATE
+
     for names, test, words in (
         (POSITIVE_FLAGS, lambda v: v > 0, "> 0"),
         (NONNEGATIVE_FLAGS, lambda v: v >= 0, ">= 0"),
-        (("ensemble_rate",), lambda v: v >= -1, ">= -1"),  # ExecutionConfig's bound
+        (("ensemble_rate",), lambda v: v >= MIN_ENSEMBLE_RATE, f">= {MIN_ENSEMBLE_RATE:g}"),
     ):
         for name in names:
             value = getattr(args, name, None)

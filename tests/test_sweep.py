@@ -242,10 +242,35 @@ def test_distractors_lie_on_the_table_away_from_the_stand_and_change_nothing_els
     assert np.linalg.norm(centres[0] - centres[1]) >= DISTRACTOR_SPACING - 0.01
     # The trial's own object and the follower start and move as without them.
     np.testing.assert_allclose(_body_xyz(plant, busy, "softball"), _body_xyz(plant0, plain, "softball"), atol=1e-7)
-    with pytest.raises(Exception, match="distractors"):
-        PerturbationConfig(distractors=9).validate()
     assert parse_vary("distractors=0,1,2") == ("distractors", [0.0, 1.0, 2.0])
     assert apply_factor(EvalSetup(policy="x", task="pick_place"), "nudge", 20).perturbation.nudge_mm == 20
+
+
+def test_every_distractor_count_the_config_takes_finds_room_and_a_sweep_refuses_more_before_a_trial(tmp_path, capsys):
+    """Places drawn one after another can jam the narrow strip (drawing again then), so the most
+    the config takes, MAX_DISTRACTORS, is placed on every seed, each at least the spacing from the
+    others and inside the area; one more is refused by the config and by a sweep before it runs any
+    value (the count once crashed trials mid-sweep)."""
+    from biact_drake.station.config import MAX_DISTRACTORS
+    from biact_drake.tasks.disturbances import DISTRACTOR_AREA, DISTRACTOR_SPACING, distractor_placements
+
+    (x0, x1), (y0, y1) = DISTRACTOR_AREA
+    for seed in range(1000200000, 1000200060):
+        placements = distractor_placements("glue_jar", MAX_DISTRACTORS, seed)
+        assert len({name for name, _ in placements} - {"glue_jar"}) == MAX_DISTRACTORS
+        xy = np.array([pose.translation()[:2] for _, pose in placements])
+        assert np.all((xy >= [x0, y0]) & (xy <= [x1, y1]))
+        gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1)[np.triu_indices(MAX_DISTRACTORS, 1)]
+        assert gaps.min() >= DISTRACTOR_SPACING
+    with pytest.raises(Exception, match=f"0..{MAX_DISTRACTORS}"):
+        PerturbationConfig(distractors=MAX_DISTRACTORS + 1).validate()
+    from biact_drake.evaluation import shipped_policy
+
+    args = ["sweep", "--policy", str(shipped_policy("pick_place", "bi_act")), "--task", "pick_place"]
+    args += ["--objects", "foam_ball", "--trials", "1", "--workers", "1"]
+    assert cli.main([*args, "--vary", f"distractors=1,{MAX_DISTRACTORS + 1}", "--out", str(tmp_path / "s")]) == 2
+    assert f"0..{MAX_DISTRACTORS}" in capsys.readouterr().err
+    assert not (tmp_path / "s" / "distractors_1").exists()  # no value ran
 
 
 def test_a_recorded_nudged_trial_among_distractors_replays_in_its_own_scene(tiny_checkpoint, tmp_path):

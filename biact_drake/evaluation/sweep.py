@@ -149,8 +149,9 @@ def run_sweep(
         raise UserError(f"--until-below must be a success rate in (0, 1], got {until_below:g}")
     out = Path(out)
     rows = []
-    for value in values:
-        varied = apply_factor(setup, name, value)
+    # Every value's setup first: a value the factor cannot take stops the sweep before any trial.
+    setups = [apply_factor(setup, name, value) for value in values]
+    for value, varied in zip(values, setups, strict=True):
         directory = value_dir(out, name, value)
         if record:
             varied = dc.replace(varied, record_dir=directory / RECORDED_TRIALS)

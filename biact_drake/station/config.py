@@ -267,6 +267,9 @@ class CameraConfig(Validated):
 # the follower) and intensity; each camera also carries a weaker headlight.
 CEILING_LIGHT_DIRECTION = (0.2, 0.3, -1.0)
 CEILING_LIGHT_INTENSITY, HEADLIGHT_INTENSITY = 0.8, 0.4
+# The most distractors a trial takes: what the table's distractor area (a strip beside the stand,
+# biact_drake.tasks.disturbances) holds at their spacing when their places are drawn at random.
+MAX_DISTRACTORS = 5
 
 
 @dc.dataclass
@@ -325,9 +328,12 @@ class PerturbationConfig(Validated):
         if (
             isinstance(self.distractors, bool)
             or not isinstance(self.distractors, int)
-            or not 0 <= self.distractors <= 8
+            or not 0 <= self.distractors <= MAX_DISTRACTORS
         ):
-            raise ConfigError(f"perturbation.distractors must be a whole number in 0..8, got {self.distractors!r}")
+            raise ConfigError(
+                f"perturbation.distractors must be a whole number in 0..{MAX_DISTRACTORS} (the most the table's"
+                f" distractor area holds), got {self.distractors!r}"
+            )
 
     @property
     def is_neutral(self) -> bool:

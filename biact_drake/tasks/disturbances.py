@@ -13,9 +13,10 @@ seeded moment in :data:`NUDGE_WINDOW` (the policy's approach, before it descends
 the demonstrations reach above the object at ≈ 1.5 s), then still again. The object rides on the
 stand's pins.
 
-**Distractors.** ``count`` of the other eight objects, drawn by the seed, rest on the table at
-seeded places in :data:`DISTRACTOR_AREA` (past the stand and the circle from the follower, clear
-of the carry between them and of the overhead camera's view of the stand), at least
+**Distractors.** ``count`` (at most :data:`~biact_drake.station.config.MAX_DISTRACTORS`) of the
+other eight objects, drawn by the seed, rest on the table at seeded places in
+:data:`DISTRACTOR_AREA` (past the stand and the circle from the follower, clear of the carry
+between them and of the overhead camera's view of the stand), at least
 :data:`DISTRACTOR_SPACING` apart. The judges read the task's object only.
 """
 
@@ -30,6 +31,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, Multiplexer, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from biact_drake.station.config import MAX_DISTRACTORS
 from biact_drake.tasks.objects import OBJECTS, PAPER_OBJECTS, add_object, set_default_object_pose
 
 STAND_JOINT = "stand_slide"
@@ -41,7 +43,10 @@ NUDGE_SECONDS = 0.4  # how long it lasts
 NUDGE_STIFFNESS, NUDGE_DAMPING = 3600.0, 120.0
 DISTRACTOR_AREA = ((0.21, 0.27), (-0.06, 0.24))  # x, y on the table (m)
 DISTRACTOR_SPACING = 0.07
-MAX_DISTRACTORS = len(PAPER_OBJECTS) - 1
+# Places drawn one after another can leave no room for the next (the strip is narrower than the
+# spacing): the draw then starts over, from the generator as it stands, up to this many times.
+# For MAX_DISTRACTORS about one draw in four fits (26 % of 3000, measured when the bound was set).
+DISTRACTOR_DRAWS = 200
 # Offsets from the trial's seed, so that the two draw independent numbers.
 _NUDGE_STREAM, _DISTRACTOR_STREAM = 7001, 7002
 
@@ -119,6 +124,16 @@ def distractor_placements(target: str, count: int, seed: int) -> list[tuple[str,
     rng = np.random.default_rng(seed + _DISTRACTOR_STREAM)
     others = [name for name in PAPER_OBJECTS if name != target]
     names = list(rng.choice(others, size=count, replace=False)) if count else []
+    for _ in range(DISTRACTOR_DRAWS):
+        placements = _draw_placements(rng, names)
+        if placements is not None:
+            return placements
+    raise RuntimeError(f"no room for {count} distractors in {DISTRACTOR_DRAWS} draws (seed {seed})")
+
+
+def _draw_placements(rng: np.random.Generator, names: list[str]) -> list[tuple[str, RigidTransform]] | None:
+    """One draw of a place and a yaw for each name in turn, each place at least the spacing from the
+    earlier ones; None where one finds no room in 1000 tries."""
     (x0, x1), (y0, y1) = DISTRACTOR_AREA
     placed: list[np.ndarray] = []
     out = []
@@ -127,8 +142,8 @@ def distractor_placements(target: str, count: int, seed: int) -> list[tuple[str,
             xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
             if all(np.linalg.norm(xy - p) >= DISTRACTOR_SPACING for p in placed):
                 break
-        else:  # pragma: no cover - the area holds eight at this spacing
-            raise RuntimeError(f"no room for {count} distractors")
+        else:
+            return None
         placed.append(xy)
         pose = RigidTransform(RollPitchYaw(0, 0, rng.uniform(-np.pi, np.pi)), [*xy, OBJECTS[name].rest_height + 0.001])
         out.append((str(name), pose))

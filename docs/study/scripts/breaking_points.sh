@@ -46,7 +46,7 @@ sweeps=(
     light_up:light=2,3,5,8
     light_azimuth:light_azimuth=45,90,135,180
     delay:delay=100,200,400,800
-    distractors:distractors=1,2,4
+    distractors:distractors=1,2,4,5
 )
 keep=${KEEP:+$(realpath "$KEEP")}
 # A factor the kept file holds for both variants (none without KEEP).

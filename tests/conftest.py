@@ -8,6 +8,11 @@ import pytest
 
 # Notebooks and long loops shorten themselves under this flag.
 os.environ.setdefault("BIACT_TEST_MODE", "1")
+# One intra-op thread for torch (and OpenMP) in every pytest-xdist worker and every process a test
+# starts: set before anything imports torch, whose default is a thread per core. Two workers with
+# two threads each on this project's two cores spin against each other; measured, the
+# input-ablation fixture trained in 52 s beside another test and in 22 s with this.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 # Module fixtures that cost seconds to build: under pytest-xdist (`--dist loadgroup`, pyproject's

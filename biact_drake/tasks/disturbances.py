@@ -45,7 +45,7 @@ DISTRACTOR_AREA = ((0.21, 0.27), (-0.06, 0.24))  # x, y on the table (m)
 DISTRACTOR_SPACING = 0.07
 # Places drawn one after another can leave no room for the next (the strip is narrower than the
 # spacing): the draw then starts over, from the generator as it stands, up to this many times.
-# For MAX_DISTRACTORS about one draw in four fits (26 % of 3000, measured when the bound was set).
+# For MAX_DISTRACTORS two draws in five fit (the first draws of 121 seeds of 300, when it was set).
 DISTRACTOR_DRAWS = 200
 # Offsets from the trial's seed, so that the two draw independent numbers.
 _NUDGE_STREAM, _DISTRACTOR_STREAM = 7001, 7002
